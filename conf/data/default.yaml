@@ -1,0 +1,11 @@
+# Two-trajectory collection (eqs. data_ct, PD). T samples every tau seconds.
+T: 10
+tau: 0.01
+excitation: uniform        # uniform | prbs | multisine
+amplitude: 100.0           # input amplitude (NUMERICS.md: [-100, 100] gives cond(Delta) ~ 2e5)
+x0_amplitude: 3.0          # x0 uniform in [-a, a]^n, shared by both trajectories
+internal_input: random     # zero | random: w_i injected during collection
+internal_amplitude: 1.0
+derivative: exact          # exact (noise-free, the paper) | forward (Remark 2)
+substeps: 10               # RK4 steps per sampling interval
+prbs_hold: 1

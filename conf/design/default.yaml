@@ -1,0 +1,13 @@
+# Theorem 2 SDP + Algorithm 1
+kappa: 1.0                 # kappa_i > 0
+mu: 1.0                    # mu_i > 0
+formulation: eliminated    # eliminated | literal
+objective: max_alpha1      # max_alpha1 | feasibility
+lmi_margin: 1.0e-6         # strict LMI margin eps
+cond_cap: 100.0            # cap on cond(Phi_i) for max_alpha1
+rank_tol: 1.0e-13          # relative singular-value threshold for rank(Delta_i)
+residual_tol: 1.0e-6       # data equations (Lemma 1) relative residual
+eq_tol: 1.0e-6             # a-posteriori equality residuals
+max_iter: 200              # Clarabel iterations
+max_rounds: 3              # Algorithm 1 "collect again" rounds
+T_growth: 2.0              # T grows by this factor each round

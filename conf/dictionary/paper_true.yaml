@@ -1,0 +1,2 @@
+# The true 6-term dictionary of eq. New (for comparisons)
+kind: paper_true

@@ -1,0 +1,2 @@
+kind: polynomial
+degree: 3

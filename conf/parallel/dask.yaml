@@ -1,0 +1,5 @@
+backend: dask
+n_jobs: -1
+shard_size: null
+address: null              # e.g. tcp://scheduler:8786; null starts a local cluster
+progress: true

@@ -1,0 +1,5 @@
+backend: loky
+n_jobs: 2
+shard_size: null           # null = automatic
+address: null
+progress: true

@@ -1,0 +1,5 @@
+backend: sequential
+n_jobs: 1
+shard_size: null
+address: null
+progress: false

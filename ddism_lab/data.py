@@ -1,0 +1,352 @@
+"""Two-trajectory data collection (eqs. ``data_ct`` and ``PD``), batched over a shard.
+
+For each subsystem two input-state trajectories are collected from the same initial state:
+one excited by a random input, one with zero input (needed for the data-based ``B_i`` of
+eq. ``lemma_B``). ``T`` samples are taken every ``tau`` seconds; inputs (control and internal)
+are held between samples (zero-order hold) and the plant is integrated with classic RK4 on
+``substeps`` sub-intervals per sample. Derivative samples are either exact (the paper's
+noise-free case) or forward differences (Remark 2).
+
+The subsystems are collected in isolation: the internal input ``w_i`` is an injected signal
+(zero or random), which is legitimate because the designer knows ``D_i`` and ``w_i`` and only
+ever uses ``D_i W_i`` (Lemma 1). The :class:`Dataset` is all the designer gets.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ddism_lab.plant import Plant
+
+__all__ = [
+    "DataError",
+    "Dataset",
+    "CollectionSettings",
+    "subsystem_rng",
+    "collect_trajectories",
+    "EXCITATIONS",
+]
+
+EXCITATIONS = ("uniform", "prbs", "multisine")
+DERIVATIVES = ("exact", "forward")
+INTERNAL_INPUTS = ("zero", "random")
+
+
+class DataError(ValueError):
+    """Data of the wrong shape or content (NaN, inf, mismatched sizes)."""
+
+
+@dataclass(frozen=True)
+class CollectionSettings:
+    """How trajectories are collected (the ``data`` config group).
+
+    Parameters
+    ----------
+    T : int
+        Number of samples per trajectory (``mathcal T``).
+    tau : float
+        Sampling time.
+    excitation : {"uniform", "prbs", "multisine"}
+        Excitation of the first trajectory.
+    amplitude : float
+        Input amplitude (uniform in ``[-a, a]``, PRBS ``+-a``, multisine peak about ``a``).
+    x0_amplitude : float
+        Initial state drawn uniformly in ``[-x0_amplitude, x0_amplitude]^n`` (shared by both runs).
+    internal_input : {"zero", "random"}
+        Internal input injected during collection.
+    internal_amplitude : float
+        Amplitude of the random internal input.
+    derivative : {"exact", "forward"}
+        Exact derivative samples or forward differences (Remark 2).
+    substeps : int
+        RK4 steps per sampling interval.
+    prbs_hold : int
+        Samples a PRBS level is held.
+    """
+
+    T: int = 10
+    tau: float = 0.01
+    excitation: str = "uniform"
+    amplitude: float = 100.0
+    x0_amplitude: float = 3.0
+    internal_input: str = "random"
+    internal_amplitude: float = 1.0
+    derivative: str = "exact"
+    substeps: int = 10
+    prbs_hold: int = 1
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.T, int | np.integer) or self.T < 2:
+            raise DataError(f"data.T must be an integer >= 2, got {self.T!r}")
+        if not (np.isfinite(self.tau) and self.tau > 0):
+            raise DataError(f"data.tau must be a positive number, got {self.tau!r}")
+        if self.excitation not in EXCITATIONS:
+            raise DataError(f"data.excitation={self.excitation!r}; choose one of {EXCITATIONS}")
+        if self.derivative not in DERIVATIVES:
+            raise DataError(f"data.derivative={self.derivative!r}; choose one of {DERIVATIVES}")
+        if self.internal_input not in INTERNAL_INPUTS:
+            raise DataError(
+                f"data.internal_input={self.internal_input!r}; choose one of {INTERNAL_INPUTS}"
+            )
+        for name in ("amplitude", "x0_amplitude", "internal_amplitude"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise DataError(f"data.{name} must be a finite number >= 0, got {v!r}")
+        if not isinstance(self.substeps, int | np.integer) or self.substeps < 1:
+            raise DataError(f"data.substeps must be an integer >= 1, got {self.substeps!r}")
+        if self.prbs_hold < 1:
+            raise DataError(f"data.prbs_hold must be >= 1, got {self.prbs_hold!r}")
+
+
+@dataclass
+class Dataset:
+    """The designer's view of a shard of ``S`` subsystems: data and known matrices only.
+
+    All arrays have a leading shard axis. Samples are columns, as in the paper.
+
+    Attributes
+    ----------
+    U : (S, m, T)  excited input samples ``U_i`` (eq. ``Ii``)
+    X, Xdot : (S, n, T)  states ``X_i`` and derivatives ``X_i^+`` (eqs. ``Si``, ``Sip``)
+    W : (S, p, T)  internal inputs over the actual senders only (eq. ``Wi``)
+    Xbar, Xdotbar, Wbar : zero-input trajectory (``bar U_i = 0``)
+    D : (S, n, p)  known internal-input matrix restricted to the senders (zero-padded)
+    D_norm : (S,)  induced 2-norm of the full ``D_i`` (``rho_i = ||D_i||^2 / mu_i``)
+    gamma_bound : (S,)  known perturbation bounds ``Gamma_i``
+    index : (S,)  global subsystem indices
+    """
+
+    U: np.ndarray
+    X: np.ndarray
+    Xdot: np.ndarray
+    W: np.ndarray
+    Xbar: np.ndarray
+    Xdotbar: np.ndarray
+    Wbar: np.ndarray
+    D: np.ndarray
+    D_norm: np.ndarray
+    gamma_bound: np.ndarray
+    index: np.ndarray
+
+    def __post_init__(self) -> None:
+        S, n, T = np.shape(self.X) if np.ndim(self.X) == 3 else (None, None, None)
+        if S is None:
+            raise DataError(f"Dataset.X must have shape (S, n, T), got {np.shape(self.X)}")
+        m = np.shape(self.U)[1] if np.ndim(self.U) == 3 else -1
+        p = np.shape(self.D)[2] if np.ndim(self.D) == 3 else -1
+        expected = {
+            "U": (S, m, T),
+            "Xdot": (S, n, T),
+            "Xbar": (S, n, T),
+            "Xdotbar": (S, n, T),
+            "W": (S, p, T),
+            "Wbar": (S, p, T),
+            "D": (S, n, p),
+            "D_norm": (S,),
+            "gamma_bound": (S,),
+            "index": (S,),
+        }
+        for name, shape in expected.items():
+            got = np.shape(getattr(self, name))
+            if got != shape or m < 1:
+                raise DataError(
+                    f"Dataset.{name} has shape {got}, expected {shape} "
+                    f"(S={S} subsystems, n={n} states, m={m} inputs, p={p} internal inputs, "
+                    f"T={T} samples)"
+                )
+
+    @property
+    def n_subsystems(self) -> int:
+        """Shard size ``S``."""
+        return self.X.shape[0]
+
+    @property
+    def n_states(self) -> int:
+        """States per subsystem ``n``."""
+        return self.X.shape[1]
+
+    @property
+    def n_inputs(self) -> int:
+        """Inputs per subsystem ``m``."""
+        return self.U.shape[1]
+
+    @property
+    def n_samples(self) -> int:
+        """Samples per trajectory ``T``."""
+        return self.X.shape[2]
+
+    def DW(self) -> np.ndarray:
+        """``D_i W_i`` for the excited trajectory, shape (S, n, T)."""
+        return np.einsum("snp,spt->snt", self.D, self.W)
+
+    def DWbar(self) -> np.ndarray:
+        """``D_i bar W_i`` for the zero-input trajectory, shape (S, n, T)."""
+        return np.einsum("snp,spt->snt", self.D, self.Wbar)
+
+    def take(self, rows: Sequence[int] | np.ndarray) -> Dataset:
+        """The sub-dataset of the given shard rows."""
+        rows = np.asarray(rows, dtype=int)
+        return Dataset(**{k: getattr(self, k)[rows] for k in self.__dataclass_fields__})
+
+    def nbytes(self) -> int:
+        """Bytes held by the arrays."""
+        return int(sum(getattr(self, k).nbytes for k in self.__dataclass_fields__))
+
+
+def subsystem_rng(seed: int, index: int, round_: int = 0) -> np.random.Generator:
+    """Random generator of subsystem ``index`` in collection round ``round_``.
+
+    Derived from one root seed and the subsystem's index only, so every number is
+    the same whatever the shard size, the number of jobs or the backend.
+
+    Examples
+    --------
+    >>> a = subsystem_rng(7, 3).uniform()
+    >>> b = subsystem_rng(7, 3).uniform()
+    >>> a == b
+    True
+    """
+    return np.random.default_rng(
+        np.random.SeedSequence(int(seed), spawn_key=(int(round_), int(index)))
+    )
+
+
+def _excitation(rng: np.random.Generator, m: int, T: int, s: CollectionSettings) -> np.ndarray:
+    a = s.amplitude
+    if s.excitation == "uniform":
+        return rng.uniform(-a, a, size=(m, T))
+    if s.excitation == "prbs":
+        n_levels = -(-T // s.prbs_hold)
+        levels = rng.choice(np.array([-a, a]), size=(m, n_levels))
+        return np.repeat(levels, s.prbs_hold, axis=1)[:, :T]
+    # multisine: K harmonics of the record length with random phases, peak about a
+    K = max(3, T // 2)
+    k = np.arange(1, K + 1)
+    phases = rng.uniform(0, 2 * np.pi, size=(m, K))
+    tt = np.arange(T) / T
+    sig = np.sin(2 * np.pi * k[None, :, None] * tt[None, None, :] + phases[:, :, None]).sum(1)
+    return a * sig / np.sqrt(K / 2) / 1.5
+
+
+def _rk4_hold(plant: Plant, x: np.ndarray, u: np.ndarray, dw: np.ndarray, h: float, steps: int):
+    """Integrate ``x' = f(x) + B u + D w`` over ``steps`` RK4 steps with ``u, dw`` held."""
+    forced = u @ plant.B.T + dw
+    for _ in range(steps):
+        k1 = plant.f(x) + forced
+        k2 = plant.f(x + 0.5 * h * k1) + forced
+        k3 = plant.f(x + 0.5 * h * k2) + forced
+        k4 = plant.f(x + h * k3) + forced
+        x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def _simulate(plant: Plant, x0: np.ndarray, U: np.ndarray, DW: np.ndarray, s: CollectionSettings):
+    """Sampled trajectory for a batch: x0 (S, n), U (S, m, K), DW (S, n, K) -> X (S, n, K+1)."""
+    S, n = x0.shape
+    K = U.shape[2]
+    X = np.empty((S, n, K + 1))
+    X[:, :, 0] = x0
+    x = x0
+    h = s.tau / s.substeps
+    with np.errstate(all="ignore"):
+        for k in range(K):
+            x = _rk4_hold(plant, x, U[:, :, k], DW[:, :, k], h, s.substeps)
+            X[:, :, k + 1] = x
+    return X
+
+
+def collect_trajectories(
+    plant: Plant,
+    settings: CollectionSettings,
+    index: np.ndarray,
+    D: np.ndarray,
+    D_norm: np.ndarray,
+    *,
+    seed: int,
+    round_: int = 0,
+) -> Dataset:
+    """Collect the two trajectories of every subsystem of a shard (eqs. ``data_ct``, ``PD``).
+
+    Parameters
+    ----------
+    plant : Plant
+        True dynamics of the shard's class (simulator-side only).
+    settings : CollectionSettings
+        Horizon, sampling, excitation and derivative estimator.
+    index : ndarray of int, shape (S,)
+        Global indices of the shard's subsystems (they seed the per-subsystem generators).
+    D : ndarray, shape (S, n, p)
+        Internal-input matrices over the senders (zero-padded to a common ``p``).
+    D_norm : ndarray, shape (S,)
+        Induced norms of the full ``D_i``.
+    seed : int
+        Root seed.
+    round_ : int
+        Algorithm 1 round (a new round draws new data).
+
+    Returns
+    -------
+    Dataset
+        Samples of both trajectories plus the known matrices.
+    """
+    index = np.asarray(index, dtype=np.int64)
+    S = index.shape[0]
+    n, m = plant.n_states, plant.n_inputs
+    D = np.asarray(D, dtype=float)
+    if D.shape[:2] != (S, n) or D.ndim != 3:
+        raise DataError(f"D has shape {D.shape}, expected (S, n, p) = ({S}, {n}, p)")
+    p = D.shape[2]
+    T = int(settings.T)
+    K = T + 1 if settings.derivative == "forward" else T
+    x0 = np.empty((S, n))
+    U = np.empty((S, m, K))
+    W = np.zeros((S, p, K))
+    Wbar = np.zeros((S, p, K))
+    for r, i in enumerate(index):
+        rng = subsystem_rng(seed, int(i), round_)
+        x0[r] = rng.uniform(-settings.x0_amplitude, settings.x0_amplitude, size=n)
+        U[r] = _excitation(rng, m, K, settings)
+        if settings.internal_input == "random" and p:
+            a = settings.internal_amplitude
+            W[r] = rng.uniform(-a, a, size=(p, K))
+            Wbar[r] = rng.uniform(-a, a, size=(p, K))
+    DW = np.einsum("snp,spt->snt", D, W)
+    DWbar = np.einsum("snp,spt->snt", D, Wbar)
+    Xfull = _simulate(plant, x0, U, DW, settings)
+    Xbarfull = _simulate(plant, x0, np.zeros_like(U), DWbar, settings)
+    X, Xbar = Xfull[:, :, :T], Xbarfull[:, :, :T]
+    if settings.derivative == "exact":
+        with np.errstate(all="ignore"):
+            Xdot = np.moveaxis(
+                plant.nominal_rhs(
+                    np.moveaxis(X, 1, 2), np.moveaxis(U, 1, 2), np.moveaxis(DW, 1, 2)
+                ),
+                2,
+                1,
+            )
+            Xdotbar = np.moveaxis(
+                plant.nominal_rhs(
+                    np.moveaxis(Xbar, 1, 2), np.zeros((S, T, m)), np.moveaxis(DWbar, 1, 2)
+                ),
+                2,
+                1,
+            )
+    else:
+        Xdot = np.diff(Xfull, axis=2) / settings.tau
+        Xdotbar = np.diff(Xbarfull, axis=2) / settings.tau
+    return Dataset(
+        U=U[:, :, :T],
+        X=X,
+        Xdot=Xdot,
+        W=W[:, :, :T],
+        Xbar=Xbar,
+        Xdotbar=Xdotbar,
+        Wbar=Wbar[:, :, :T],
+        D=D,
+        D_norm=np.asarray(D_norm, dtype=float).reshape(S),
+        gamma_bound=np.full(S, plant.spec.gamma_bound),
+        index=index,
+    )

@@ -1,0 +1,347 @@
+"""Algorithm 1: per-subsystem design, verification, composition and "collect again".
+
+:func:`design_dataset` runs steps 3-11 of Algorithm 1 for a shard of subsystems whose data
+are given; :func:`run_algorithm1` drives the rounds: subsystems whose data, SDP or verification
+failed, and those that bind a failed composition, are collected again (new excitation, longer
+``T``) for a bounded number of rounds. Data collection is injected as a callback so that this
+package never touches the plant.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ddism_lab.design.compose import NetworkCertificate
+from ddism_lab.design.ism import ISMSettings, design_ism
+from ddism_lab.design.iss import ISSSettings, check_data, data_matrices, design_iss_certificate
+from ddism_lab.design.status import Status
+from ddism_lab.design.verify import CHECKS, VerifySettings, verify_subsystem
+
+__all__ = ["DesignSettings", "DesignBlock", "design_dataset", "run_algorithm1", "STAGES"]
+
+STAGES = ("data", "sdp", "ism", "verify")
+SCALARS = (
+    "alpha1",
+    "alpha2",
+    "rho",
+    "kappa",
+    "mu",
+    "Theta",
+    "theta_bound",
+    "cond_delta",
+    "cond_delta_bar",
+    "res_data",
+    "res_data_bar",
+    *CHECKS,
+)
+
+
+@dataclass(frozen=True)
+class DesignSettings:
+    """All design settings of Algorithm 1."""
+
+    iss: ISSSettings = field(default_factory=ISSSettings)
+    ism: ISMSettings = field(default_factory=ISMSettings)
+    verify: VerifySettings = field(default_factory=VerifySettings)
+    max_rounds: int = 3
+    T_growth: float = 2.0
+
+
+@dataclass
+class DesignBlock:
+    """Compact per-subsystem results for a set of subsystems (leading axis S)."""
+
+    index: np.ndarray
+    status: np.ndarray
+    verified: np.ndarray
+    messages: list[str]
+    scalars: dict[str, np.ndarray]
+    P: np.ndarray
+    K: np.ndarray
+    F: np.ndarray
+    B_hat: np.ndarray
+    C: np.ndarray
+    round: np.ndarray
+    T: np.ndarray
+    timings: dict[str, np.ndarray]
+
+    @classmethod
+    def empty(cls, index: np.ndarray, n: int, m: int, z: int) -> DesignBlock:
+        """A block of S not-yet-designed subsystems."""
+        S = len(index)
+        nan = np.nan
+        return cls(
+            index=np.asarray(index, np.int64),
+            status=np.full(S, int(Status.NOT_RUN), np.int8),
+            verified=np.zeros(S, bool),
+            messages=[""] * S,
+            scalars={k: np.full(S, nan) for k in SCALARS},
+            P=np.full((S, n, n), nan),
+            K=np.full((S, m, z), nan),
+            F=np.full((S, n, z), nan),
+            B_hat=np.full((S, n, m), nan),
+            C=np.full((S, m, n), nan),
+            round=np.zeros(S, np.int16),
+            T=np.zeros(S, np.int32),
+            timings={k: np.zeros(S) for k in STAGES},
+        )
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    @property
+    def ok(self) -> np.ndarray:
+        """Certified and verified."""
+        return (self.status == int(Status.CERTIFIED)) & self.verified
+
+    def update(self, rows: np.ndarray, other: DesignBlock) -> None:
+        """Overwrite ``rows`` of this block with ``other`` (same length as ``rows``)."""
+        rows = np.asarray(rows)
+        for name in ("status", "verified", "P", "K", "F", "B_hat", "C", "round", "T"):
+            getattr(self, name)[rows] = getattr(other, name)
+        for k in self.scalars:
+            self.scalars[k][rows] = other.scalars[k]
+        for k in self.timings:
+            self.timings[k][rows] += other.timings[k]
+        for r, msg in zip(rows, other.messages, strict=True):
+            self.messages[int(r)] = msg
+
+    @staticmethod
+    def concat(blocks: list[DesignBlock]) -> DesignBlock:
+        """Concatenate blocks (in the given order)."""
+        b0 = blocks[0]
+        return DesignBlock(
+            index=np.concatenate([b.index for b in blocks]),
+            status=np.concatenate([b.status for b in blocks]),
+            verified=np.concatenate([b.verified for b in blocks]),
+            messages=[m for b in blocks for m in b.messages],
+            scalars={k: np.concatenate([b.scalars[k] for b in blocks]) for k in b0.scalars},
+            P=np.concatenate([b.P for b in blocks]),
+            K=np.concatenate([b.K for b in blocks]),
+            F=np.concatenate([b.F for b in blocks]),
+            B_hat=np.concatenate([b.B_hat for b in blocks]),
+            C=np.concatenate([b.C for b in blocks]),
+            round=np.concatenate([b.round for b in blocks]),
+            T=np.concatenate([b.T for b in blocks]),
+            timings={k: np.concatenate([b.timings[k] for b in blocks]) for k in b0.timings},
+        )
+
+    def nbytes(self) -> int:
+        """Bytes held by the numeric arrays."""
+        arrs = [
+            self.index,
+            self.status,
+            self.verified,
+            self.P,
+            self.K,
+            self.F,
+            self.B_hat,
+            self.C,
+            self.round,
+            self.T,
+            *self.scalars.values(),
+            *self.timings.values(),
+        ]
+        return int(sum(a.nbytes for a in arrs))
+
+
+def design_dataset(
+    dataset,
+    dictionary,
+    kappa: np.ndarray,
+    mu: np.ndarray,
+    settings: DesignSettings,
+    *,
+    round_: int = 0,
+    t_data: float = 0.0,
+) -> DesignBlock:
+    """Steps 3-11 of Algorithm 1 for every subsystem of a shard; never raises per subsystem.
+
+    Parameters
+    ----------
+    dataset : Dataset
+        The shard's data (the designer's only view of the plant).
+    dictionary : Dictionary
+        Candidate basis ``Z_i`` (linear block first).
+    kappa, mu : ndarray, shape (S,)
+        ``kappa_i`` and ``mu_i``.
+    settings : DesignSettings
+    round_ : int
+        Algorithm 1 round, recorded per subsystem.
+    t_data : float
+        Seconds spent collecting the shard's data (spread evenly over its subsystems).
+
+    Returns
+    -------
+    DesignBlock
+    """
+    S, n, m, T = dataset.n_subsystems, dataset.n_states, dataset.n_inputs, dataset.n_samples
+    z = dictionary.n_features
+    if dictionary.n_states != n:
+        raise ValueError(
+            f"dictionary has n_states={dictionary.n_states} but the data have n={n} states"
+        )
+    block = DesignBlock.empty(dataset.index, n, m, z)
+    block.round[:] = round_
+    block.T[:] = T
+    block.timings["data"][:] = t_data / max(S, 1)
+    t0 = time.perf_counter()
+    with np.errstate(all="ignore"):
+        Delta, E = data_matrices(dictionary, dataset.X, dataset.Xdot, dataset.DW())
+        Deltabar, Ebar = data_matrices(dictionary, dataset.Xbar, dataset.Xdotbar, dataset.DWbar())
+    per_sub_setup = (time.perf_counter() - t0) / max(S, 1)
+    sc = block.scalars
+    sc["kappa"][:] = kappa
+    sc["mu"][:] = mu
+    for r in range(S):
+        ts = time.perf_counter()
+        st, msg, diag = check_data(
+            Delta[r], Deltabar[r], dataset.U[r], E[r], Ebar[r], n, settings.iss
+        )
+        for k in ("cond_delta", "cond_delta_bar", "res_data", "res_data_bar"):
+            if k in diag:
+                sc[k][r] = diag[k]
+        block.timings["data"][r] += per_sub_setup + time.perf_counter() - ts
+        if st != Status.CERTIFIED:
+            block.status[r], block.messages[r] = int(st), msg
+            continue
+        ts = time.perf_counter()
+        cert = design_iss_certificate(
+            Delta[r],
+            E[r],
+            dataset.U[r],
+            n=n,
+            kappa=float(kappa[r]),
+            mu=float(mu[r]),
+            D_norm=float(dataset.D_norm[r]),
+            settings=settings.iss,
+        )
+        block.timings["sdp"][r] = time.perf_counter() - ts
+        sc["rho"][r] = cert.rho
+        if cert.status != Status.CERTIFIED:
+            block.status[r], block.messages[r] = int(cert.status), cert.message
+            continue
+        ts = time.perf_counter()
+        ism = design_ism(
+            Delta[r],
+            Deltabar[r],
+            E[r],
+            Ebar[r],
+            dataset.U[r],
+            float(dataset.gamma_bound[r]),
+            settings.ism,
+        )
+        block.timings["ism"][r] = time.perf_counter() - ts
+        ts = time.perf_counter()
+        ok, vmsg, checks = verify_subsystem(Delta[r], E[r], cert, ism, settings.verify)
+        block.timings["verify"][r] = time.perf_counter() - ts
+        for k, v in checks.items():
+            sc[k][r] = v
+        sc["alpha1"][r], sc["alpha2"][r] = cert.alpha1, cert.alpha2
+        sc["Theta"][r], sc["theta_bound"][r] = ism.Theta, ism.theta_bound
+        block.P[r], block.K[r] = cert.P, cert.K
+        block.F[r] = E[r] @ cert.G  # (X+ - D W) G: the data-based closed loop (eq. lemma_closed)
+        block.B_hat[r], block.C[r] = ism.B_hat, ism.C
+        if ism.status != Status.CERTIFIED:
+            block.status[r], block.messages[r] = int(ism.status), ism.message
+            continue
+        block.verified[r] = ok
+        if not ok:
+            block.status[r] = int(Status.VERIFICATION_FAILED)
+            block.messages[r] = vmsg
+        else:
+            block.status[r] = int(Status.CERTIFIED)
+    return block
+
+
+@dataclass
+class RoundReport:
+    """What happened in one round of Algorithm 1."""
+
+    round: int
+    n_attempted: int
+    n_ok: int
+    T: int
+    composition: dict
+    wall_s: float
+
+    def to_dict(self) -> dict:
+        """JSON-able form."""
+        return self.__dict__.copy()
+
+
+def run_algorithm1(
+    n_subsystems: int,
+    collect_and_design: Callable[[np.ndarray, int, int], DesignBlock],
+    compose: Callable[[DesignBlock], NetworkCertificate],
+    T0: int,
+    settings: DesignSettings,
+    *,
+    log: Callable[[str], None] | None = None,
+) -> tuple[DesignBlock, NetworkCertificate, list[RoundReport]]:
+    """Drive Algorithm 1's rounds.
+
+    Parameters
+    ----------
+    n_subsystems : int
+    collect_and_design : callable ``(indices, round, T) -> DesignBlock``
+        Collects new data for the given subsystems and designs them (possibly in parallel).
+    compose : callable ``(block) -> NetworkCertificate``
+        Theorem 3 on the full block.
+    T0 : int
+        Samples in round 0; round ``r`` uses ``ceil(T0 * T_growth**r)``.
+    settings : DesignSettings
+    log : callable, optional
+        Receives one line per round.
+
+    Returns
+    -------
+    (DesignBlock, NetworkCertificate, list of RoundReport)
+    """
+    all_idx = np.arange(n_subsystems, dtype=np.int64)
+    reports: list[RoundReport] = []
+    block: DesignBlock | None = None
+    todo = all_idx
+    cert = None
+    for rnd in range(max(1, settings.max_rounds)):
+        T = int(np.ceil(T0 * settings.T_growth**rnd))
+        t0 = time.perf_counter()
+        new = collect_and_design(todo, rnd, T)
+        if block is None:
+            block = new
+        else:
+            block.update(todo, new)
+        cert = compose(block)
+        ok = block.ok
+        reports.append(
+            RoundReport(
+                rnd,
+                int(todo.size),
+                int(ok[todo].sum()),
+                T,
+                cert.to_dict(),
+                time.perf_counter() - t0,
+            )
+        )
+        if log:
+            log(
+                f"round {rnd}: designed {todo.size} subsystem(s) with T={T}, "
+                f"{int(ok.sum())}/{n_subsystems} verified, composition "
+                f"{'holds' if cert.certified else 'fails'}"
+                + (f" (kappa={cert.kappa:.4g})" if cert.certified else f": {cert.message}")
+            )
+        if cert.certified:
+            break
+        failed = np.flatnonzero(~ok)
+        if failed.size == 0:
+            # all verified but the small-gain test fails: collect again for the binding ones
+            failed = np.flatnonzero(cert.Xi >= 0)
+        todo = failed.astype(np.int64)
+        if todo.size == 0:
+            break
+    assert block is not None and cert is not None
+    return block, cert, reports
