@@ -161,6 +161,7 @@ def validate_config(cfg: Any) -> RunSettings:
             rank_tol=_num(design, "rank_tol", "design", positive=True, default=1e-13),
             residual_tol=_num(design, "residual_tol", "design", positive=True, default=1e-6),
             max_iter=_num(design, "max_iter", "design", integer=True, minimum=1, default=200),
+            interface=str(design.get("interface", "cvxpy")),
         )
         C = ism.get("C")
         ism_s = ISMSettings(

@@ -54,6 +54,7 @@ __all__ = [
 ]
 
 FORMULATIONS = ("eliminated", "literal")
+INTERFACES = ("cvxpy", "direct")
 OBJECTIVES = ("max_alpha1", "feasibility")
 
 
@@ -79,6 +80,10 @@ class ISSSettings:
         Relative tolerance on the data equations (Lemma 1) and the SDP equalities.
     max_iter : int
         Clarabel iteration limit.
+    interface : {"cvxpy", "direct"}
+        ``cvxpy``: the DPP-compiled cvxpy problem; ``direct``: the same eliminated problem
+        assembled in conic form by hand and passed straight to Clarabel (no cvxpy overhead;
+        eliminated formulation only).
     """
 
     formulation: str = "eliminated"
@@ -88,8 +93,18 @@ class ISSSettings:
     rank_tol: float = 1e-13
     residual_tol: float = 1e-6
     max_iter: int = 200
+    interface: str = "cvxpy"
 
     def __post_init__(self) -> None:
+        if self.interface not in INTERFACES:
+            raise ISSSettingsError(
+                f"design.interface={self.interface!r}; choose one of {INTERFACES}"
+            )
+        if self.interface == "direct" and self.formulation != "eliminated":
+            raise ISSSettingsError(
+                "design.interface=direct supports design.formulation=eliminated only; "
+                "use design.interface=cvxpy for the literal formulation"
+            )
         if self.formulation not in FORMULATIONS:
             raise ISSSettingsError(
                 f"design.formulation={self.formulation!r}; choose one of {FORMULATIONS}"

@@ -122,5 +122,3 @@ class FanOut:
     def __call__(self, chunk: SimChunk) -> None:
         """A FanOut is itself a chunk callback."""
         self.log_chunk(chunk)
-
-
