@@ -11,4 +11,4 @@ eq_tol: 1.0e-6             # a-posteriori equality residuals
 max_iter: 200              # Clarabel iterations
 max_rounds: 3              # Algorithm 1 "collect again" rounds
 T_growth: 2.0              # T grows by this factor each round
-interface: cvxpy          # cvxpy (DPP) | direct (hand-assembled conic form to Clarabel)
+interface: direct          # direct (eliminated SDP assembled by hand, straight to Clarabel) | cvxpy (DPP-compiled)

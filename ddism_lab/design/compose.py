@@ -72,12 +72,11 @@ def check_small_gain(
     NetworkCertificate
     """
     kappa = np.asarray(kappa, float)
-    rho_eff = np.where(ok, rho, np.nan)
-    inflow = interconnection.out_sum(np.nan_to_num(rho_eff, nan=np.inf))
+    ok = np.asarray(ok, bool)
+    # failed subsystems contribute no rho (their Xi is undefined and reported as NaN)
+    inflow = interconnection.out_sum(np.where(ok, rho, 0.0))
     with np.errstate(invalid="ignore", divide="ignore"):
-        Xi = -kappa + np.where(inflow > 0, inflow / np.where(ok, alpha1, np.nan), 0.0)
-    Xi = np.where(ok, Xi, np.nan)
-    # subsystems that failed, or that receive from / send to a failed one, make Xi undefined
+        Xi = np.where(ok, -kappa + np.where(inflow > 0, inflow / alpha1, 0.0), np.nan)
     order = np.argsort(np.nan_to_num(-Xi, nan=-np.inf), kind="stable")
     binding = order[: min(n_binding, order.size)]
     n_failed = int((~ok).sum())

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import cvxpy as cp
 import numpy as np
 
+from ddism_lab.design.direct import solve_eliminated_direct
 from ddism_lab.design.status import HINTS, Status
 
 __all__ = [
@@ -385,7 +386,7 @@ def design_iss_certificate(
     z, T = Delta.shape
     cert = ISSCertificate(status=Status.SDP_FAILED, kappa=float(kappa), mu=float(mu))
     cert.rho = float(D_norm) ** 2 / float(mu)
-    prob = get_problem(settings, n, z, T)
+    prob = get_problem(settings, n, z, T) if settings.interface == "cvxpy" else None
     t1 = time.perf_counter()
     try:
         if settings.formulation == "eliminated":
@@ -398,16 +399,29 @@ def design_iss_certificate(
             # (the SDP is better conditioned when E N is weak, i.e. the input nearly lies in
             # the row space of Delta)
             nscale = np.maximum(np.linalg.norm(M2, axis=0), 1e-300)
-            status, sol = prob.solve(
-                kappa=kappa, mu=mu, max_iter=settings.max_iter, M1=M1, M2=M2 / nscale
-            )
+            if settings.interface == "direct":
+                status, Phi_d, Gam_d = solve_eliminated_direct(
+                    M1,
+                    M2 / nscale,
+                    kappa=kappa,
+                    mu=mu,
+                    lmi_margin=settings.lmi_margin,
+                    cond_cap=settings.cond_cap,
+                    objective=settings.objective,
+                    max_iter=settings.max_iter,
+                )
+                sol = {"Phi": Phi_d, "Gamma": Gam_d}
+            else:
+                status, sol = prob.solve(
+                    kappa=kappa, mu=mu, max_iter=settings.max_iter, M1=M1, M2=M2 / nscale
+                )
             if sol.get("Gamma") is not None:
                 sol["Gamma"] = sol["Gamma"] / nscale[:, None]
         else:
             status, sol = prob.solve(
                 kappa=kappa, mu=mu, max_iter=settings.max_iter, Delta=Delta, E=E
             )
-    except (cp.error.SolverError, ValueError, ArithmeticError) as exc:
+    except (cp.error.SolverError, ValueError, ArithmeticError, RuntimeError) as exc:
         cert.message = f"solver error: {exc}; {HINTS[Status.SDP_FAILED]}"
         cert.timings = {"sdp": time.perf_counter() - t1}
         return cert

@@ -1,0 +1,55 @@
+"""Shared fixtures: composed configs and designed paper networks (designed once per session)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+CONF = str(REPO / "conf")
+PAPER_EXPERIMENTS = (
+    "paper_fully_connected",
+    "paper_ring",
+    "paper_binary_tree",
+    "paper_star",
+    "paper_line",
+)
+
+
+def compose(overrides: list[str] | None = None):
+    """Compose the real config tree with overrides (no Hydra run directory)."""
+    from hydra import compose as _compose
+    from hydra import initialize_config_dir
+
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        return _compose("config", overrides=list(overrides or []))
+
+
+_DESIGNED: dict = {}
+
+
+def designed(experiment: str, *extra: str):
+    """Run the design pipeline of ``experiment`` once per session (no files written)."""
+    from ddism_lab.pipeline import run
+
+    key = (experiment, extra)
+    if key not in _DESIGNED:
+        cfg = compose(
+            [
+                f"experiment={experiment}",
+                "parallel.n_jobs=2",
+                "parallel.progress=false",
+                "sim.enabled=false",
+                "logger=none",
+                *extra,
+            ]
+        )
+        _DESIGNED[key] = run(cfg)
+    return _DESIGNED[key]
+
+
+@pytest.fixture(scope="session")
+def paper_result():
+    """Factory fixture: ``paper_result("paper_ring")`` -> RunResult (cached)."""
+    return designed
