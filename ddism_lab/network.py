@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ddism_lab.dictionary import Dictionary
-from ddism_lab.plant import PlantSpec
+from ddism_lab.plant import Plant, PlantSpec
 from ddism_lab.topology import Interconnection, TopologyError, build_topology
 
 __all__ = ["Network", "build_network"]
@@ -95,6 +95,7 @@ class Network:
 def build_network(plant_cfg: Mapping, dict_cfg: Mapping, topo_cfg: Mapping) -> Network:
     """Build a :class:`Network` from the ``plant``, ``dictionary`` and ``topology`` groups."""
     plant = PlantSpec.from_config(plant_cfg, key="plant")
+    Plant(plant)  # compile the expressions now: a bad string fails before any work starts
     dcfg = dict(dict_cfg)
     dcfg.setdefault("n_states", plant.n_states)
     dictionary = Dictionary.from_config(dcfg, key="dictionary")

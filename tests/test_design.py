@@ -1,0 +1,251 @@
+"""Theorem 2 / Lemma 3 / verification / Algorithm 1 on small networks and bad inputs."""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import compose, designed
+
+from ddism_lab.config import ConfigError, validate_config
+from ddism_lab.data import CollectionSettings, DataError, Dataset, collect_trajectories
+from ddism_lab.design.algorithm import DesignSettings, design_dataset
+from ddism_lab.design.iss import (
+    ISSProblem,
+    ISSSettings,
+    data_matrices,
+    design_iss_certificate,
+)
+from ddism_lab.design.status import Status
+from ddism_lab.dictionary import Dictionary
+from ddism_lab.expressions import ExpressionError
+from ddism_lab.network import build_network
+from ddism_lab.pipeline import run
+from ddism_lab.plant import Plant, paper_plant_spec
+
+PATTERN = np.array([[0.0, 1.0], [1.0, 0.0]])
+
+
+def _dataset(S=6, T=10, seed=0, **kw) -> Dataset:
+    plant = Plant(paper_plant_spec())
+    D = np.tile(0.01 * PATTERN, (S, 1, 1))
+    return collect_trajectories(
+        plant, CollectionSettings(T=T, **kw), np.arange(S), D, np.full(S, 0.01), seed=seed
+    )
+
+
+def _design(ds, dictionary=None, **iss):
+    dictionary = dictionary or Dictionary.paper_extended()
+    S = ds.n_subsystems
+    return design_dataset(
+        ds, dictionary, np.ones(S), np.ones(S), DesignSettings(iss=ISSSettings(**iss))
+    )
+
+
+@pytest.mark.parametrize("formulation", ["eliminated", "literal"])
+@pytest.mark.parametrize("objective", ["max_alpha1", "feasibility"])
+def test_problem_is_dpp(formulation, objective):
+    prob = ISSProblem(formulation, objective, n=2, z=9, T=10, lmi_margin=1e-6, cond_cap=100)
+    assert prob.is_dpp()
+
+
+def test_formulations_and_interfaces_agree():
+    """Where both are accurate (verified), literal and eliminated give the same certificate."""
+    ds = _dataset(S=12, seed=3)
+    blocks = {
+        (f, i): _design(ds, formulation=f, interface=i)
+        for f, i in [("eliminated", "direct"), ("eliminated", "cvxpy"), ("literal", "cvxpy")]
+    }
+    ref = blocks[("eliminated", "direct")]
+    assert ref.ok.all()
+    for key, b in blocks.items():
+        both = ref.ok & b.ok
+        assert both.sum() >= 8, key
+        # alpha1 = 1 / lambda_max(Phi) is the optimum of max_alpha1: unique
+        np.testing.assert_allclose(
+            b.scalars["alpha1"][both], ref.scalars["alpha1"][both], rtol=1e-4
+        )
+        np.testing.assert_allclose(b.K[both][:, 0, 2:], ref.K[both][:, 0, 2:], atol=1e-6)
+        np.testing.assert_allclose(b.B_hat[both], ref.B_hat[both], atol=1e-8)
+    # the two interfaces solve the same conic problem
+    cv = blocks[("eliminated", "cvxpy")]
+    np.testing.assert_allclose(cv.P[cv.ok], ref.P[cv.ok], rtol=1e-4)
+
+
+def test_certificate_rechecked_with_returned_numbers():
+    ds = _dataset(S=4)
+    b = _design(ds)
+    sc = b.scalars
+    assert np.all(sc["phi_min_eig"] > 0)
+    assert np.all(sc["lmi_max_eig"] < 0)
+    assert np.all(sc["res_thm1"] < 1e-6) and np.all(sc["res_thm2"] < 1e-6)
+    assert np.all(sc["cb_min_eig"] > 0) and np.all(sc["theta_slack"] > 0)
+    # independent re-check of the LMI (thm4) from the raw data and the returned P, K
+    Delta, E = data_matrices(Dictionary.paper_extended(), ds.X, ds.Xdot, ds.DW())
+    cert = design_iss_certificate(
+        Delta[0], E[0], ds.U[0], n=2, kappa=1.0, mu=1.0, D_norm=0.01, settings=ISSSettings()
+    )
+    L = cert.Y.T @ E[0].T + E[0] @ cert.Y + np.eye(2) + cert.Phi
+    assert np.linalg.eigvalsh(L)[-1] < 0
+    np.testing.assert_allclose(cert.K, ds.U[0] @ cert.G)
+    np.testing.assert_allclose(cert.P, np.linalg.inv(cert.Phi))
+
+
+def test_feasibility_objective_reports_composition_honestly():
+    res = designed("paper_fully_connected", "design.objective=feasibility")
+    m = res.metrics
+    assert m["objective"] == "feasibility"
+    assert res.block.ok.all()
+    xi = res.certificate.Xi
+    assert m["certified"] == bool(np.max(xi) < 0)
+    if not m["certified"]:
+        assert "small-gain condition fails" in m["composition_message"]
+
+
+# ------------------------------------------------------------------ bad inputs
+def test_T_not_above_z_is_reported():
+    b = _design(_dataset(S=3, T=9))
+    assert set(b.status) == {int(Status.DATA_NOT_RICH)}
+    assert "T > z_i" in b.messages[0] and "data.T >= 10" in b.messages[0]
+
+
+def test_constant_trajectory_is_not_rich():
+    ds = _dataset(S=2)
+    ds.X[:] = 1.0
+    ds.Xbar[:] = 1.0
+    b = _design(ds)
+    assert set(b.status) == {int(Status.DATA_NOT_RICH)}
+    assert "rank" in b.messages[0]
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_nan_or_inf_in_data(bad):
+    ds = _dataset(S=3)
+    ds.Xdot[1, 0, 4] = bad
+    b = _design(ds)
+    assert b.status[1] == int(Status.DATA_INVALID) and "NaN or inf" in b.messages[1]
+    assert b.ok[[0, 2]].all()  # the others are unaffected
+
+
+def test_D_of_wrong_shape():
+    plant = Plant(paper_plant_spec())
+    with pytest.raises(DataError, match=r"D has shape \(3, 3, 2\), expected \(S, n, p\)"):
+        collect_trajectories(
+            plant, CollectionSettings(), np.arange(3), np.zeros((3, 3, 2)), np.zeros(3), seed=0
+        )
+    ds = _dataset(S=2)
+    with pytest.raises(DataError, match="Dataset.D has shape"):
+        Dataset(**{**ds.__dict__, "D": np.zeros((2, 3, 2))})
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("design.kappa=0", "design.kappa"),
+        ("design.mu=-1", "design.mu"),
+        ("design.kappa=-0.5", "design.kappa"),
+    ],
+)
+def test_nonpositive_kappa_mu(override, key):
+    with pytest.raises(ConfigError, match=key):
+        validate_config(compose(["experiment=smoke", override]))
+
+
+def test_dictionary_missing_a_true_term_is_caught():
+    """Without cos(x1*x2) and with T well above z_i, the Lemma-1 residuals flag the mismatch."""
+    terms = [t for t in Dictionary.paper_extended().nonlinear_terms if "cos" not in t]
+    b = _design(_dataset(S=4, T=30), Dictionary(2, terms))
+    assert set(b.status) == {int(Status.MODEL_MISMATCH)}
+    assert "dictionary probably misses a term" in b.messages[0]
+    # the complete dictionary passes on the same data
+    assert _design(_dataset(S=4, T=30)).ok.all()
+
+
+@pytest.mark.parametrize(
+    "expr", ["__import__('os').system('true')", "x1.real", "open('f')", "x3 + 1", "x1 +"]
+)
+def test_unsafe_plant_expression_refused(expr):
+    cfg = compose(["experiment=smoke"])
+    plant = dict(validate_config(cfg).plant)
+    plant["f"] = [expr, plant["f"][1]]
+    with pytest.raises(ExpressionError, match=r"plant\.f\[0\]"):
+        build_network(plant, {"kind": "paper_extended"}, validate_config(cfg).topology)
+
+
+def test_infeasible_subsystem_reported_not_raised():
+    """kappa_i huge: cond(Phi) <= cond_cap cannot hold; only that subsystem fails, with reason."""
+    ds = _dataset(S=3)
+    S = 3
+    b = design_dataset(
+        ds,
+        Dictionary.paper_extended(),
+        np.array([1.0, 1e9, 1.0]),
+        np.ones(S),
+        DesignSettings(),
+    )
+    assert b.ok[0] and b.ok[2]
+    assert b.status[1] in (int(Status.SDP_INFEASIBLE), int(Status.SDP_FAILED))
+    assert "solver status" in b.messages[1] or "solver error" in b.messages[1]
+
+
+# ------------------------------------------------------------------ Algorithm 1
+def test_algorithm1_collects_again_with_longer_T():
+    """Round 0 with T = z_i fails everywhere; round 1 doubles T and certifies."""
+    res = run(compose(["experiment=smoke", "data.T=9"]))
+    rounds = res.metrics["rounds"]
+    assert rounds[0]["T"] == 9 and rounds[0]["n_ok"] == 0
+    assert rounds[1]["T"] == 18 and rounds[1]["n_ok"] == res.metrics["N"]
+    assert res.metrics["certified"]
+    assert set(res.block.round) == {1}
+
+
+def test_failed_run_exits_nonzero_with_reason(tmp_path):
+    env_root = tmp_path / "root"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "ddism_lab",
+            "experiment=smoke",
+            "topology.weight=50",
+            "design.max_rounds=1",
+        ],
+        capture_output=True,
+        text=True,
+        env={"DDISM_ROOT": str(env_root), "PATH": ""},
+    )
+    assert proc.returncode == 1
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("ddism-lab: FAILED:") and "small-gain condition fails" in last
+    # artefacts are still written
+    assert list(env_root.glob("outputs/runs/smoke/*/metrics.json"))
+
+
+# ------------------------------------------------------------------ the one rule
+DESIGN_DIR = Path(__file__).resolve().parent.parent / "ddism_lab" / "design"
+FORBIDDEN = ("ddism_lab.plant", "ddism_lab.data", "ddism_lab.simulate")
+
+
+def test_design_package_never_imports_the_plant():
+    for path in DESIGN_DIR.glob("*.py"):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                names = [node.module or ""]
+            else:
+                continue
+            for name in names:
+                assert not name.startswith(FORBIDDEN), f"{path.name} imports {name}"
+    code = (
+        "import sys, ddism_lab.design.algorithm, ddism_lab.design.iss, ddism_lab.design.ism, "
+        "ddism_lab.design.verify, ddism_lab.design.compose, ddism_lab.design.direct; "
+        "print([m for m in sys.modules if m in ('ddism_lab.plant', 'ddism_lab.data')])"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
