@@ -241,6 +241,7 @@ def design_table(block: DesignBlock, cert: NetworkCertificate):
         "res_thm3",
         "cb_min_eig",
         "theta_slack",
+        "res_B",
     ):
         cols[k] = sc[k]
     for k, v in block.timings.items():

@@ -16,10 +16,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ddism_lab.design.compose import NetworkCertificate
-from ddism_lab.design.ism import ISMSettings, design_ism
-from ddism_lab.design.iss import ISSSettings, check_data, data_matrices, design_iss_certificate
+from ddism_lab.design.ism import ISMSettings, design_ism_batch
+from ddism_lab.design.iss import ISSSettings, check_data_batch, data_matrices, solve_iss_batch
 from ddism_lab.design.status import Status
-from ddism_lab.design.verify import CHECKS, VerifySettings, verify_subsystem
+from ddism_lab.design.verify import CHECKS, VerifySettings, verify_batch
 
 __all__ = ["DesignSettings", "DesignBlock", "design_dataset", "run_algorithm1", "STAGES"]
 
@@ -188,73 +188,85 @@ def design_dataset(
     block = DesignBlock.empty(dataset.index, n, m, z)
     block.round[:] = round_
     block.T[:] = T
-    block.timings["data"][:] = t_data / max(S, 1)
+    sc = block.scalars
+    sc["kappa"][:] = kappa
+    sc["mu"][:] = mu
+    kappa = np.asarray(kappa, float)
+    mu = np.asarray(mu, float)
+    tm = block.timings
+    # step 3: Delta_i, bar Delta_i (eq. PD) and E = X+ - D W; richness and Lemma-1 checks
     t0 = time.perf_counter()
     with np.errstate(all="ignore"):
         Delta, E = data_matrices(dictionary, dataset.X, dataset.Xdot, dataset.DW())
         Deltabar, Ebar = data_matrices(dictionary, dataset.Xbar, dataset.Xdotbar, dataset.DWbar())
-    per_sub_setup = (time.perf_counter() - t0) / max(S, 1)
-    sc = block.scalars
-    sc["kappa"][:] = kappa
-    sc["mu"][:] = mu
-    for r in range(S):
-        ts = time.perf_counter()
-        st, msg, diag = check_data(
-            Delta[r], Deltabar[r], dataset.U[r], E[r], Ebar[r], n, settings.iss
-        )
-        for k in ("cond_delta", "cond_delta_bar", "res_data", "res_data_bar"):
-            if k in diag:
-                sc[k][r] = diag[k]
-        block.timings["data"][r] += per_sub_setup + time.perf_counter() - ts
-        if st != Status.CERTIFIED:
-            block.status[r], block.messages[r] = int(st), msg
-            continue
-        ts = time.perf_counter()
-        cert = design_iss_certificate(
-            Delta[r],
-            E[r],
-            dataset.U[r],
-            n=n,
-            kappa=float(kappa[r]),
-            mu=float(mu[r]),
-            D_norm=float(dataset.D_norm[r]),
-            settings=settings.iss,
-        )
-        block.timings["sdp"][r] = time.perf_counter() - ts
-        sc["rho"][r] = cert.rho
-        if cert.status != Status.CERTIFIED:
-            block.status[r], block.messages[r] = int(cert.status), cert.message
-            continue
-        ts = time.perf_counter()
-        ism = design_ism(
-            Delta[r],
-            Deltabar[r],
-            E[r],
-            Ebar[r],
-            dataset.U[r],
-            float(dataset.gamma_bound[r]),
-            settings.ism,
-        )
-        block.timings["ism"][r] = time.perf_counter() - ts
-        ts = time.perf_counter()
-        ok, vmsg, checks = verify_subsystem(Delta[r], E[r], cert, ism, settings.verify)
-        block.timings["verify"][r] = time.perf_counter() - ts
-        for k, v in checks.items():
-            sc[k][r] = v
-        sc["alpha1"][r], sc["alpha2"][r] = cert.alpha1, cert.alpha2
-        sc["Theta"][r], sc["theta_bound"][r] = ism.Theta, ism.theta_bound
-        block.P[r], block.K[r] = cert.P, cert.K
-        block.F[r] = E[r] @ cert.G  # (X+ - D W) G: the data-based closed loop (eq. lemma_closed)
-        block.B_hat[r], block.C[r] = ism.B_hat, ism.C
-        if ism.status != Status.CERTIFIED:
-            block.status[r], block.messages[r] = int(ism.status), ism.message
-            continue
-        block.verified[r] = ok
-        if not ok:
-            block.status[r] = int(Status.VERIFICATION_FAILED)
-            block.messages[r] = vmsg
-        else:
-            block.status[r] = int(Status.CERTIFIED)
+    st, msgs, diag = check_data_batch(Delta, Deltabar, dataset.U, E, Ebar, settings.iss)
+    for k, v in diag.items():
+        sc[k][:] = v
+    block.status[:] = st
+    block.messages = list(msgs)
+    tm["data"][:] = (t_data + time.perf_counter() - t0) / max(S, 1)
+    good = np.flatnonzero(st == int(Status.CERTIFIED))
+    # steps 4-7: Theorem 2 SDP -> P_i, K_i, alpha's, rho_i
+    sc["rho"][:] = np.asarray(dataset.D_norm, float) ** 2 / mu
+    iss = solve_iss_batch(
+        Delta[good],
+        E[good],
+        dataset.U[good],
+        n=n,
+        kappa=kappa[good],
+        mu=mu[good],
+        D_norm=dataset.D_norm[good],
+        settings=settings.iss,
+    )
+    tm["sdp"][good] = iss.t_sdp
+    for j, r in enumerate(good):
+        if iss.status[j] != int(Status.CERTIFIED):
+            block.status[r], block.messages[r] = iss.status[j], iss.messages[j]
+    sel = iss.status == int(Status.CERTIFIED)
+    rows = good[sel]
+    if rows.size == 0:
+        return block
+    sc["alpha1"][rows], sc["alpha2"][rows] = iss.alpha1[sel], iss.alpha2[sel]
+    block.P[rows], block.K[rows] = iss.P[sel], iss.K[sel]
+    # (X+ - D W) G: the data-based closed loop (eq. lemma_closed), used by eq. transient_new
+    block.F[rows] = E[rows] @ iss.G[sel]
+    # steps 8-11: Lemma 1 B_i, C_i, Theta_i (eq. Theta)
+    t0 = time.perf_counter()
+    ism = design_ism_batch(
+        Delta[rows],
+        Deltabar[rows],
+        E[rows],
+        Ebar[rows],
+        dataset.U[rows],
+        dataset.gamma_bound[rows],
+        settings.ism,
+    )
+    tm["ism"][rows] = (time.perf_counter() - t0) / rows.size
+    block.B_hat[rows], block.C[rows] = ism.B_hat, ism.C
+    sc["Theta"][rows], sc["theta_bound"][rows] = ism.Theta, ism.theta_bound
+    # a-posteriori verification with the returned numbers
+    t0 = time.perf_counter()
+    ok, vmsgs, checks = verify_batch(
+        Delta[rows],
+        E[rows],
+        iss.Phi[sel],
+        iss.Y[sel],
+        iss.G[sel],
+        kappa[rows],
+        mu[rows],
+        ism,
+        settings.verify,
+    )
+    tm["verify"][rows] = (time.perf_counter() - t0) / rows.size
+    for k, v in checks.items():
+        sc[k][rows] = v
+    block.verified[rows] = ok
+    for j, r in enumerate(rows):
+        if ism.status[j] != int(Status.CERTIFIED):
+            block.status[r], block.messages[r] = ism.status[j], ism.messages[j]
+            block.verified[r] = False
+        elif not ok[j]:
+            block.status[r], block.messages[r] = int(Status.VERIFICATION_FAILED), vmsgs[j]
     return block
 
 

@@ -38,7 +38,7 @@ class NetworkCertificate:
             "kappa": float(self.kappa),
             "alpha1": float(self.alpha1),
             "alpha2": float(self.alpha2),
-            "max_Xi": float(np.nanmax(self.Xi)) if self.Xi.size else float("nan"),
+            "max_Xi": float(np.nanmax(self.Xi)) if np.isfinite(self.Xi).any() else float("nan"),
             "binding": [int(i) for i in self.binding],
             "message": self.message,
         }

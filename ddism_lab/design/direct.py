@@ -55,11 +55,46 @@ def _bases(n: int) -> np.ndarray:
     return E
 
 
+@lru_cache(maxsize=8)
 def _settings(max_iter: int) -> clarabel.DefaultSettings:
     s = clarabel.DefaultSettings()
     s.verbose = False
     s.max_iter = int(max_iter)
     return s
+
+
+@lru_cache(maxsize=32)
+def _structure(n: int, r: int, objective: str):
+    """Constant parts of the conic problem for a shape: (A template, b, q, cones, pattern)."""
+    Eb = _bases(n)
+    kphi = Eb.shape[0]
+    nv = kphi + r * n + 1
+    d = kphi
+    sI = svec(np.eye(n))
+    sE = svec(Eb).T  # (d, kphi)
+    n_blocks = 4 if objective == "max_alpha1" else 2
+    rows = n_blocks * d + (0 if objective == "max_alpha1" else 1)
+    A = np.zeros((rows, nv))
+    b = np.zeros(rows)
+    # block 0 (thm4) is data-dependent; filled per solve
+    # block 1: Phi - eps I in PSD -> s = svec(Phi) - eps svec(I)
+    A[d : 2 * d, :kphi] = -sE
+    if objective == "max_alpha1":
+        A[2 * d : 3 * d, :kphi] = sE  # t I - Phi in PSD
+        A[2 * d : 3 * d, -1] = -sI
+        A[3 * d : 4 * d, :kphi] = -sE  # Phi - (t / cap) I in PSD (t column set per solve)
+    else:
+        A[-1, -1] = 1.0  # feasibility: t pinned to 0 by a zero cone
+    q = np.zeros(nv)
+    if objective == "max_alpha1":
+        q[-1] = 1.0
+    cones = [clarabel.PSDTriangleConeT(n) for _ in range(n_blocks)]
+    if objective != "max_alpha1":
+        cones.append(clarabel.ZeroConeT(1))
+    indices = np.tile(np.arange(rows, dtype=np.int64), nv)
+    indptr = np.arange(0, rows * nv + 1, rows, dtype=np.int64)
+    P = sp.csc_matrix((nv, nv))
+    return A, b, q, cones, indices, indptr, P, sI, kphi, d
 
 
 def solve_eliminated_direct(
@@ -79,54 +114,28 @@ def solve_eliminated_direct(
     """
     n = M1.shape[0]
     r = M2.shape[1]
-    Eb = _bases(n)  # (kphi, n, n)
-    kphi = Eb.shape[0]
-    nv = kphi + r * n + 1
+    A0, b0, q, cones, indices, indptr, P, sI, kphi, d = _structure(n, r, objective)
+    Eb = _bases(n)
     eps = float(lmi_margin)
-    I = np.eye(n)
-    sI = svec(I)
-    # thm4: s = -L(x) in PSD, with L(x) = L0 + sum_k x_k L_k -> A_k = svec(L_k), b = -svec(L0)
-    Lphi = M1 @ Eb + np.swapaxes(M1 @ Eb, -1, -2) + kappa * Eb  # (kphi, n, n)
-    Fg = np.zeros((r * n, r, n))
-    Fg[np.arange(r * n), np.repeat(np.arange(r), n), np.tile(np.arange(n), r)] = 1.0
-    Lg = M2 @ Fg  # (r n, n, n)
-    Lg = Lg + np.swapaxes(Lg, -1, -2)
-    d = kphi
-    A_lmi = np.zeros((d, nv))
-    A_lmi[:, :kphi] = svec(Lphi).T
+    A = A0.copy()
+    b = b0.copy()
+    # thm4: s = -L(x) in PSD, L(x) = L0 + sum_k x_k L_k -> A_k = svec(L_k), b = -svec(L0)
+    ME = M1 @ Eb
+    A[:d, :kphi] = svec(ME + np.swapaxes(ME, -1, -2) + kappa * Eb).T
     if r:
-        A_lmi[:, kphi : kphi + r * n] = svec(Lg).T
-    b_lmi = -(mu + eps) * sI
-    # Phi - eps I in PSD: s = svec(Phi) - eps svec(I) = b - A x
-    A_pos = np.zeros((d, nv))
-    A_pos[:, :kphi] = -svec(Eb).T
-    b_pos = -eps * sI
-    blocks_A, blocks_b, cones = [A_lmi, A_pos], [b_lmi, b_pos], [d, d]
-    q = np.zeros(nv)
+        # Gamma entry (p, q): M2 e_p e_q' + e_q e_p' M2'
+        Lg = np.zeros((r, n, n, n))
+        for p in range(r):
+            for qq in range(n):
+                Lg[p, qq, :, qq] += M2[:, p]
+                Lg[p, qq, qq, :] += M2[:, p]
+        A[:d, kphi : kphi + r * n] = svec(Lg.reshape(r * n, n, n)).T
+    b[:d] = -(mu + eps) * sI
+    b[d : 2 * d] = -eps * sI
     if objective == "max_alpha1":
-        # t I - Phi in PSD
-        A_up = np.zeros((d, nv))
-        A_up[:, :kphi] = svec(Eb).T
-        A_up[:, -1] = -sI
-        # Phi - (t / cap) I in PSD
-        A_lo = np.zeros((d, nv))
-        A_lo[:, :kphi] = -svec(Eb).T
-        A_lo[:, -1] = sI / float(cond_cap)
-        blocks_A += [A_up, A_lo]
-        blocks_b += [np.zeros(d), np.zeros(d)]
-        cones += [d, d]
-        q[-1] = 1.0
-    else:
-        # feasibility: pin t to 0 with a zero cone so the variable count stays fixed
-        blocks_A.append(np.eye(1, nv, nv - 1))
-        blocks_b.append(np.zeros(1))
-    A = sp.csc_matrix(np.vstack(blocks_A))
-    b = np.concatenate(blocks_b)
-    cone_objs = [clarabel.PSDTriangleConeT(n) for _ in cones]
-    if objective != "max_alpha1":
-        cone_objs.append(clarabel.ZeroConeT(1))
-    P = sp.csc_matrix((nv, nv))
-    solver = clarabel.DefaultSolver(P, q, A, b, cone_objs, _settings(max_iter))
+        A[3 * d : 4 * d, -1] = sI / float(cond_cap)
+    Acsc = sp.csc_matrix((A.ravel(order="F"), indices, indptr), shape=A.shape)
+    solver = clarabel.DefaultSolver(P, q, Acsc, b, cones, _settings(int(max_iter)))
     sol = solver.solve()
     status = str(sol.status)
     label = {

@@ -83,34 +83,130 @@ class ISMDesign:
     theta_bound: float
     CB_min_eig: float
     res_Q: float
+    res_B: float = float("nan")
 
 
 def estimate_B(
     Delta: np.ndarray, Deltabar: np.ndarray, E: np.ndarray, Ebar: np.ndarray, U: np.ndarray
-) -> tuple[np.ndarray, float]:
+) -> tuple[np.ndarray, np.ndarray]:
     """Data-based ``B_i`` (eq. ``lemma_B``) with ``Q_i`` from eq. ``lemma_eq2``.
 
-    ``E = X^+ - D W`` and ``Ebar = bar X^+ - D bar W``. Returns ``(B_hat, residual of Q)``.
+    ``E = X^+ - D W`` and ``Ebar = bar X^+ - D bar W``. Works on one subsystem or a stack
+    (leading axis S). Returns ``(B_hat, relative max-abs residual of Delta = Delta_bar Q)``.
     """
-    Q, *_ = np.linalg.lstsq(Deltabar, Delta, rcond=None)  # Delta = Delta_bar Q
-    res_Q = float(np.abs(Deltabar @ Q - Delta).max() / max(np.abs(Delta).max(), 1e-300))
-    Upinv = U.T @ np.linalg.inv(U @ U.T)  # right pseudo-inverse U^dagger
+    Q = np.linalg.pinv(Deltabar, rcond=1e-15) @ Delta  # Delta = Delta_bar Q (min-norm Q)
+    res_Q = np.abs(Deltabar @ Q - Delta).max(axis=(-1, -2)) / np.maximum(
+        np.abs(Delta).max(axis=(-1, -2)), 1e-300
+    )
+    Ut = np.swapaxes(U, -1, -2)
+    Upinv = Ut @ np.linalg.inv(U @ Ut)  # right pseudo-inverse U^dagger
     return (E - Ebar @ Q) @ Upinv, res_Q
 
 
 def choose_C(B_hat: np.ndarray, settings: ISMSettings) -> np.ndarray:
-    """``C_i`` by the configured rule."""
-    n, m = B_hat.shape
+    """``C_i`` by the configured rule (one ``B_hat`` (n, m) or a stack (S, n, m))."""
+    n, m = B_hat.shape[-2:]
     if settings.c_rule == "fixed":
         C = np.asarray(settings.C, dtype=float)
         if C.shape != (m, n):
             raise ISMSettingsError(
                 f"ism.C has shape {C.shape} but the subsystem needs (m, n) = ({m}, {n})"
             )
-        return C
+        return np.broadcast_to(C, (*B_hat.shape[:-2], m, n)).copy()
+    Bt = np.swapaxes(B_hat, -1, -2)
     if settings.c_rule == "pseudo_inverse":
-        return np.linalg.solve(B_hat.T @ B_hat, B_hat.T)
-    return B_hat.T.copy()
+        return np.linalg.solve(Bt @ B_hat, Bt)
+    return Bt.copy()
+
+
+@dataclass
+class ISMBatch:
+    """ISM design of a stack of subsystems (leading axis S)."""
+
+    status: np.ndarray
+    messages: list[str]
+    B_hat: np.ndarray
+    C: np.ndarray
+    CB: np.ndarray
+    Theta: np.ndarray
+    theta_bound: np.ndarray
+    CB_min_eig: np.ndarray
+    res_Q: np.ndarray
+    res_B: np.ndarray
+
+
+def joint_B(
+    Delta: np.ndarray, Deltabar: np.ndarray, E: np.ndarray, Ebar: np.ndarray, U: np.ndarray
+) -> np.ndarray:
+    """Independent check of ``B_i``: least squares on both trajectories at once.
+
+    ``[E, Ebar] = [A B] [[Delta, Deltabar], [U, 0]]`` holds for the true ``A, B`` (proof of
+    Lemma 1), so its least-squares solution must agree with eq. ``lemma_B``; a disagreement
+    exposes an estimate spoiled by an ill-conditioned ``bar Delta`` (stacked input).
+    """
+    m = U.shape[-2]
+    Z = np.concatenate(
+        [
+            np.concatenate([Delta, Deltabar], axis=-1),
+            np.concatenate([U, np.zeros_like(U)], axis=-1),
+        ],
+        axis=-2,
+    )
+    AB = np.concatenate([E, Ebar], axis=-1) @ np.linalg.pinv(Z, rcond=1e-15)
+    return AB[..., -m:]
+
+
+def design_ism_batch(
+    Delta: np.ndarray,
+    Deltabar: np.ndarray,
+    E: np.ndarray,
+    Ebar: np.ndarray,
+    U: np.ndarray,
+    gamma_bound: np.ndarray,
+    settings: ISMSettings,
+) -> ISMBatch:
+    """Lemma 3 for a stack: ``B_i`` estimate, ``C_i`` with ``C_i B_i > 0``, ``Theta_i``."""
+    S, n = E.shape[:2]
+    m = U.shape[1]
+    status = np.full(S, int(Status.CERTIFIED), np.int8)
+    msgs = [""] * S
+    with np.errstate(all="ignore"):
+        try:
+            B_hat, res_Q = estimate_B(Delta, Deltabar, E, Ebar, U)
+            C = choose_C(B_hat, settings)
+        except np.linalg.LinAlgError as exc:
+            nan = np.full(S, np.nan)
+            return ISMBatch(
+                np.full(S, int(Status.ISM_FAILED), np.int8),
+                [f"B estimate failed: {exc}"] * S,
+                np.full((S, n, m), np.nan),
+                np.full((S, m, n), np.nan),
+                np.full((S, m, m), np.nan),
+                nan,
+                nan.copy(),
+                nan.copy(),
+                nan.copy(),
+                nan.copy(),
+            )
+        Bj = joint_B(Delta, Deltabar, E, Ebar, U)
+        res_B = np.abs(B_hat - Bj).max(axis=(1, 2)) / np.maximum(
+            np.abs(Bj).max(axis=(1, 2)), 1e-300
+        )
+        CB = C @ B_hat
+        finite = np.isfinite(CB).reshape(S, -1).all(axis=1)
+        sym = 0.5 * (CB + np.swapaxes(CB, 1, 2))
+        lam_min = np.full(S, np.nan)
+        norm = np.full(S, np.nan)
+        if finite.any():
+            lam_min[finite] = np.linalg.eigvalsh(sym[finite])[:, 0]
+            norm[finite] = np.linalg.norm(CB[finite], ord=2, axis=(1, 2))
+        bad = ~(lam_min > 0)
+        bound = np.where(bad, np.nan, np.asarray(gamma_bound, float) * norm / lam_min)
+    for r in np.flatnonzero(bad):
+        status[r] = int(Status.ISM_FAILED)
+        msgs[r] = f"lambda_min(sym(C_i B_i))={lam_min[r]:.3g} <= 0; {HINTS[Status.ISM_FAILED]}"
+    theta = (1.0 + settings.theta_margin) * bound
+    return ISMBatch(status, msgs, B_hat, C, CB, theta, bound, lam_min, res_Q, res_B)
 
 
 def design_ism(
@@ -123,37 +219,23 @@ def design_ism(
     settings: ISMSettings,
 ) -> ISMDesign:
     """Lemma 3 for one subsystem: ``B_i`` estimate, ``C_i``, ``Theta_i`` (eq. ``Theta``)."""
-    n, m = E.shape[0], U.shape[0]
-    try:
-        B_hat, res_Q = estimate_B(Delta, Deltabar, E, Ebar, U)
-        C = choose_C(B_hat, settings)
-    except np.linalg.LinAlgError as exc:
-        nan = np.full((n, m), np.nan)
-        return ISMDesign(
-            Status.ISM_FAILED,
-            f"B estimate failed: {exc}",
-            nan,
-            nan.T,
-            np.full((m, m), np.nan),
-            float("nan"),
-            float("nan"),
-            float("nan"),
-            float("nan"),
-        )
-    CB = C @ B_hat
-    lam_min = float(np.linalg.eigvalsh(0.5 * (CB + CB.T))[0])
-    if not lam_min > 0:
-        return ISMDesign(
-            Status.ISM_FAILED,
-            f"lambda_min(sym(C_i B_i))={lam_min:.3g} <= 0; {HINTS[Status.ISM_FAILED]}",
-            B_hat,
-            C,
-            CB,
-            float("nan"),
-            float("nan"),
-            lam_min,
-            res_Q,
-        )
-    bound = float(gamma_bound) * float(np.linalg.norm(CB, 2)) / lam_min
-    theta = (1.0 + settings.theta_margin) * bound
-    return ISMDesign(Status.CERTIFIED, "", B_hat, C, CB, theta, bound, lam_min, res_Q)
+    b = design_ism_batch(
+        Delta[None],
+        Deltabar[None],
+        E[None],
+        Ebar[None],
+        U[None],
+        np.array([gamma_bound]),
+        settings,
+    )
+    return ISMDesign(
+        Status(int(b.status[0])),
+        b.messages[0],
+        b.B_hat[0],
+        b.C[0],
+        b.CB[0],
+        float(b.Theta[0]),
+        float(b.theta_bound[0]),
+        float(b.CB_min_eig[0]),
+        float(b.res_Q[0]),
+    )

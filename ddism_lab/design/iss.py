@@ -266,9 +266,104 @@ def data_matrices(dictionary, X: np.ndarray, Xdot: np.ndarray, DW: np.ndarray):
     return Delta, Xdot - DW
 
 
-def _rel(res: np.ndarray, ref: np.ndarray) -> float:
-    den = max(float(np.linalg.norm(ref)), 1e-300)
-    return float(np.linalg.norm(res)) / den
+def _row_rel(res: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Per-subsystem ``||res||_F / ||ref||_F`` for stacks (S, a, b)."""
+    num = np.sqrt(np.einsum("sij,sij->s", res, res))
+    den = np.sqrt(np.einsum("sij,sij->s", ref, ref))
+    return num / np.maximum(den, 1e-300)
+
+
+def check_data_batch(
+    Delta: np.ndarray,
+    Deltabar: np.ndarray,
+    U: np.ndarray,
+    E: np.ndarray,
+    Ebar: np.ndarray,
+    settings: ISSSettings,
+) -> tuple[np.ndarray, list[str], dict[str, np.ndarray]]:
+    """Richness (Remark 3) and consistency (Lemma 1) of a shard's data, vectorised.
+
+    Parameters
+    ----------
+    Delta, Deltabar : ndarray, shape (S, z, T)
+    U : ndarray, shape (S, m, T)
+    E, Ebar : ndarray, shape (S, n, T)
+        ``X^+ - D W`` and its zero-input twin.
+    settings : ISSSettings
+
+    Returns
+    -------
+    status : ndarray of int8, shape (S,)
+    messages : list of str
+    diagnostics : dict of (S,) arrays
+        ``cond_delta``, ``cond_delta_bar``, ``res_data``, ``res_data_bar``.
+    """
+    S, z, T = Delta.shape
+    status = np.full(S, int(Status.CERTIFIED), np.int8)
+    msgs = [""] * S
+    nan = np.full(S, np.nan)
+    diag = {k: nan.copy() for k in ("cond_delta", "cond_delta_bar", "res_data", "res_data_bar")}
+
+    def fail(mask: np.ndarray, st: Status, text) -> None:
+        for r in np.flatnonzero(mask & (status == int(Status.CERTIFIED))):
+            status[r] = int(st)
+            msgs[r] = text(r) if callable(text) else text
+
+    arrays = {"Delta": Delta, "Delta_bar": Deltabar, "U": U, "E": E, "E_bar": Ebar}
+    finite = np.ones(S, bool)
+    for name, a in arrays.items():
+        bad = ~np.isfinite(a).reshape(S, -1).all(axis=1)
+        fail(bad, Status.DATA_INVALID, f"{name} contains NaN or inf; {HINTS[Status.DATA_INVALID]}")
+        finite &= ~bad
+    if T <= z:
+        fail(
+            np.ones(S, bool),
+            Status.DATA_NOT_RICH,
+            f"T={T} samples but the dictionary has z_i={z} terms: Remark 3 needs T > z_i; "
+            f"set data.T >= {z + 1}",
+        )
+        return status, msgs, diag
+    if not finite.any():
+        return status, msgs, diag
+    safe = lambda a: np.where(finite[:, None, None], a, 0.0)  # noqa: E731 - svd needs finite input
+    for name, a in (("Delta", Delta), ("Delta_bar", Deltabar), ("U", U)):
+        sv = np.linalg.svd(safe(a), compute_uv=False)
+        rows = a.shape[1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
+        if name != "U":
+            diag["cond_delta" if name == "Delta" else "cond_delta_bar"] = np.where(
+                finite, cond, np.nan
+            )
+        deficient = (sv[:, 0] == 0) | (sv[:, -1] <= settings.rank_tol * sv[:, 0])
+        rank = (sv > settings.rank_tol * np.maximum(sv[:, :1], 1e-300)).sum(axis=1)
+        fail(
+            deficient & finite,
+            Status.DATA_NOT_RICH,
+            lambda r, name=name, rows=rows, rank=rank, cond=cond: (
+                f"{name} has rank {rank[r]} < {rows} (not full row rank, cond={cond[r]:.3g}); "
+                f"{HINTS[Status.DATA_NOT_RICH]}"
+            ),
+        )
+    # Lemma 1 consistency: E = [A B][Delta; U] and E_bar = A Delta_bar must hold for some A, B;
+    # residual of projecting E on the row space (only informative when T > z + m, resp. T > z).
+    for key, M, rhs in (
+        ("res_data", np.concatenate([Delta, U], axis=1), E),
+        ("res_data_bar", Deltabar, Ebar),
+    ):
+        _, _, Vt = np.linalg.svd(safe(M), full_matrices=False)
+        proj = (rhs @ np.swapaxes(Vt, 1, 2)) @ Vt
+        diag[key] = np.where(finite, _row_rel(rhs - proj, rhs), np.nan)
+    worst = np.fmax(diag["res_data"], diag["res_data_bar"])
+    fail(
+        worst > settings.residual_tol,
+        Status.MODEL_MISMATCH,
+        lambda r: (
+            f"data equations residual {worst[r]:.3g} > design.residual_tol="
+            f"{settings.residual_tol:g}; {HINTS[Status.MODEL_MISMATCH]}"
+        ),
+    )
+    return status, msgs, diag
 
 
 def check_data(
@@ -284,67 +379,172 @@ def check_data(
 
     Returns the status, a message, and diagnostics (condition numbers, residuals).
     """
-    z, T = Delta.shape
-    m = U.shape[0]
-    diag: dict = {"cond_delta": float("nan"), "cond_delta_bar": float("nan")}
-    arrays = {"Delta": Delta, "Delta_bar": Deltabar, "U": U, "E": E, "E_bar": Ebar}
-    for name, a in arrays.items():
-        if not np.all(np.isfinite(a)):
-            return (
-                Status.DATA_INVALID,
-                f"{name} contains NaN or inf; {HINTS[Status.DATA_INVALID]}",
-                diag,
-            )
-    if T <= z:
-        return (
-            Status.DATA_NOT_RICH,
-            f"T={T} samples but the dictionary has z_i={z} terms: Remark 3 needs T > z_i; "
-            f"set data.T >= {z + 1}",
-            diag,
-        )
-    for name, a in (("Delta", Delta), ("Delta_bar", Deltabar), ("U", U)):
-        s = np.linalg.svd(a, compute_uv=False)
-        rows = a.shape[0]
-        cond = float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
-        if name != "U":
-            diag["cond_delta" if name == "Delta" else "cond_delta_bar"] = cond
-        if s[0] == 0 or s[-1] <= settings.rank_tol * s[0]:
-            rank = int(np.sum(s > settings.rank_tol * max(s[0], 1e-300)))
-            return (
-                Status.DATA_NOT_RICH,
-                f"{name} has rank {rank} < {rows} (not full row rank, cond={cond:.3g}); "
-                f"{HINTS[Status.DATA_NOT_RICH]}",
-                diag,
-            )
-    # Lemma 1 consistency: E = [A B][Delta; U] and E_bar = A Delta_bar must hold for some A, B.
-    # Only testable when there are more samples than unknowns (T > z + m, resp. T > z).
-    DU = np.vstack([Delta, U])
-    coef, *_ = np.linalg.lstsq(DU.T, E.T, rcond=None)
-    diag["res_data"] = _rel(E - (DU.T @ coef).T, E)
-    coefb, *_ = np.linalg.lstsq(Deltabar.T, Ebar.T, rcond=None)
-    diag["res_data_bar"] = _rel(Ebar - (Deltabar.T @ coefb).T, Ebar)
-    diag["identifiable"] = bool(T > z + m)
-    worst = max(diag["res_data"], diag["res_data_bar"])
-    if worst > settings.residual_tol:
-        return (
-            Status.MODEL_MISMATCH,
-            f"data equations residual {worst:.3g} > design.residual_tol={settings.residual_tol:g}; "
-            f"{HINTS[Status.MODEL_MISMATCH]}",
-            diag,
-        )
-    return Status.CERTIFIED, "", diag
+    st, msgs, diag = check_data_batch(
+        Delta[None], Deltabar[None], U[None], E[None], Ebar[None], settings
+    )
+    return Status(int(st[0])), msgs[0], {k: float(v[0]) for k, v in diag.items()}
 
 
-def solve_g2(Delta: np.ndarray, E: np.ndarray, n: int) -> tuple[np.ndarray, float]:
-    """Least-squares ``G_2`` of ``[Delta; E] G_2 = [[0; I]; 0]`` (thm1, thm2); returns residual."""
-    z, T = Delta.shape
-    J = np.vstack([np.zeros((n, z - n)), np.eye(z - n), np.zeros((n, z - n))])
-    A = np.vstack([Delta, E])
+def solve_g2(Delta: np.ndarray, E: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares ``G_2`` of ``[Delta; E] G_2 = [[0; I]; 0]`` (thm1, thm2).
+
+    Works on one subsystem (z, T) or a stack (S, z, T); returns ``G_2`` and the max-abs
+    residual (per subsystem for a stack).
+    """
+    single = Delta.ndim == 2
+    if single:
+        Delta, E = Delta[None], E[None]
+    S, z, T = Delta.shape
+    J = np.concatenate([np.zeros((n, z - n)), np.eye(z - n), np.zeros((n, z - n))])
+    A = np.concatenate([Delta, E], axis=1)
     # row scaling keeps the least-squares problem balanced between the two blocks
-    scale = 1.0 / np.maximum(np.linalg.norm(A, axis=1), 1e-300)
-    G2, *_ = np.linalg.lstsq(A * scale[:, None], J * scale[:, None], rcond=None)
-    res = float(np.abs(A @ G2 - J).max())
-    return G2, res
+    scale = 1.0 / np.maximum(np.linalg.norm(A, axis=2, keepdims=True), 1e-300)
+    G2 = np.linalg.pinv(A * scale, rcond=1e-15) @ (J[None] * scale)
+    res = np.abs(A @ G2 - J).reshape(S, -1).max(axis=1)
+    return (G2[0], res[0]) if single else (G2, res)
+
+
+@dataclass
+class ISSBatch:
+    """Theorem-2 results for a stack of subsystems (leading axis S)."""
+
+    status: np.ndarray
+    messages: list[str]
+    Phi: np.ndarray
+    Y: np.ndarray
+    G: np.ndarray
+    P: np.ndarray
+    K: np.ndarray
+    alpha1: np.ndarray
+    alpha2: np.ndarray
+    rho: np.ndarray
+    solver_status: list[str]
+    t_sdp: np.ndarray
+
+
+def _nullspace_data(Delta: np.ndarray, E: np.ndarray, n: int):
+    """``Delta^+[:, :n]``, ``null(Delta)``, ``M1 = E Delta^+[:, :n]``, ``M2 = E N`` (stacked)."""
+    S, z, T = Delta.shape
+    Uz, sv, Vt = np.linalg.svd(Delta)  # Vt (S, T, T)
+    Dp = np.swapaxes(Vt[:, :z], 1, 2) @ np.swapaxes(Uz / sv[:, None, :], 1, 2)  # (S, T, z)
+    Nul = np.swapaxes(Vt[:, z:], 1, 2)  # (S, T, T - z)
+    Dpn = Dp[:, :, :n]
+    return Dpn, Nul, E @ Dpn, E @ Nul
+
+
+def solve_iss_batch(
+    Delta: np.ndarray,
+    E: np.ndarray,
+    U: np.ndarray,
+    *,
+    n: int,
+    kappa: np.ndarray,
+    mu: np.ndarray,
+    D_norm: np.ndarray,
+    settings: ISSSettings,
+) -> ISSBatch:
+    """Theorem 2 (eq. ``thm-iss``) for a stack of subsystems; never raises on bad data.
+
+    Linear algebra (pseudo-inverses, null spaces, ``G_2``, ``P``, ``K``) is vectorised over the
+    stack; only the conic solves loop. See :func:`design_iss_certificate` for one subsystem.
+    """
+    S, z, T = Delta.shape
+    m = U.shape[1]
+    kappa = np.broadcast_to(np.asarray(kappa, float), (S,))
+    mu = np.broadcast_to(np.asarray(mu, float), (S,))
+    out = ISSBatch(
+        status=np.full(S, int(Status.SDP_FAILED), np.int8),
+        messages=[""] * S,
+        Phi=np.full((S, n, n), np.nan),
+        Y=np.full((S, T, n), np.nan),
+        G=np.full((S, T, z), np.nan),
+        P=np.full((S, n, n), np.nan),
+        K=np.full((S, m, z), np.nan),
+        alpha1=np.full(S, np.nan),
+        alpha2=np.full(S, np.nan),
+        rho=np.asarray(D_norm, float) ** 2 / mu,
+        solver_status=[""] * S,
+        t_sdp=np.zeros(S),
+    )
+    if S == 0:
+        return out
+    t0 = time.perf_counter()
+    if settings.formulation == "eliminated":
+        Dpn, Nul, M1, M2 = _nullspace_data(Delta, E, n)
+        # unit columns for E N: Gamma is rescaled back (better conditioned SDP when the input
+        # nearly lies in the row space of Delta)
+        nscale = np.maximum(np.linalg.norm(M2, axis=1), 1e-300)  # (S, r)
+        M2s = M2 / nscale[:, None, :]
+        G2, _ = solve_g2(Delta, E, n)
+    prob = get_problem(settings, n, z, T) if settings.interface == "cvxpy" else None
+    t_setup = (time.perf_counter() - t0) / S
+    Gam = np.zeros((S, T - z, n))
+    for r in range(S):
+        ts = time.perf_counter()
+        try:
+            if settings.formulation == "literal":
+                status, sol = prob.solve(
+                    kappa=kappa[r], mu=mu[r], max_iter=settings.max_iter, Delta=Delta[r], E=E[r]
+                )
+            elif settings.interface == "direct":
+                status, Phi_r, Gam_r = solve_eliminated_direct(
+                    M1[r],
+                    M2s[r],
+                    kappa=kappa[r],
+                    mu=mu[r],
+                    lmi_margin=settings.lmi_margin,
+                    cond_cap=settings.cond_cap,
+                    objective=settings.objective,
+                    max_iter=settings.max_iter,
+                )
+                sol = {"Phi": Phi_r, "Gamma": Gam_r}
+            else:
+                status, sol = prob.solve(
+                    kappa=kappa[r], mu=mu[r], max_iter=settings.max_iter, M1=M1[r], M2=M2s[r]
+                )
+        except (cp.error.SolverError, ValueError, ArithmeticError, RuntimeError) as exc:
+            out.messages[r] = f"solver error: {exc}; {HINTS[Status.SDP_FAILED]}"
+            out.t_sdp[r] = time.perf_counter() - ts + t_setup
+            continue
+        out.t_sdp[r] = time.perf_counter() - ts + t_setup
+        out.solver_status[r] = str(status)
+        if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+            out.status[r] = int(Status.SDP_INFEASIBLE)
+            out.messages[r] = f"solver status {status}; {HINTS[Status.SDP_INFEASIBLE]}"
+            continue
+        if status != cp.OPTIMAL or sol["Phi"] is None:
+            out.messages[r] = f"solver status {status}; {HINTS[Status.SDP_FAILED]}"
+            continue
+        out.Phi[r] = 0.5 * (sol["Phi"] + sol["Phi"].T)
+        out.status[r] = int(Status.CERTIFIED)
+        if settings.formulation == "eliminated":
+            Gam[r] = sol["Gamma"] / nscale[r][:, None]
+        else:
+            out.Y[r], out.G[r, :, n:] = sol["Y"], sol["G2"]
+    t1 = time.perf_counter()
+    ok = out.status == int(Status.CERTIFIED)
+    if settings.formulation == "eliminated":
+        out.Y = np.where(ok[:, None, None], Dpn @ np.nan_to_num(out.Phi) + Nul @ Gam, np.nan)
+        out.G[:, :, n:] = G2
+    with np.errstate(all="ignore"):
+        det_ok = ok & (np.abs(np.linalg.det(np.nan_to_num(out.Phi))) > 0)
+        P = np.full((S, n, n), np.nan)
+        if det_ok.any():
+            P[det_ok] = np.linalg.inv(out.Phi[det_ok])
+        P = 0.5 * (P + np.swapaxes(P, 1, 2))
+    for r in np.flatnonzero(ok & ~det_ok):
+        out.status[r] = int(Status.SDP_FAILED)
+        out.messages[r] = "returned Phi is singular; " + HINTS[Status.SDP_FAILED]
+    ok = det_ok
+    out.P = P
+    out.G[:, :, :n] = out.Y @ P  # G = [G1 G2], G1 = Y P (proof of Theorem 2)
+    out.K = U @ out.G  # K = U [Y P, G2]
+    ev = np.full((S, n), np.nan)
+    if ok.any():
+        ev[ok] = np.linalg.eigvalsh(P[ok])
+    out.alpha1, out.alpha2 = ev[:, 0], ev[:, -1]
+    out.t_sdp += (time.perf_counter() - t1) / S
+    return out
 
 
 def design_iss_certificate(
@@ -382,75 +582,27 @@ def design_iss_certificate(
     ISSCertificate
         ``P, Phi, K = U [Y P, G_2], G = [Y P, G_2], Y, alpha1, alpha2, rho`` and the status.
     """
-    t0 = time.perf_counter()
-    z, T = Delta.shape
-    cert = ISSCertificate(status=Status.SDP_FAILED, kappa=float(kappa), mu=float(mu))
-    cert.rho = float(D_norm) ** 2 / float(mu)
-    prob = get_problem(settings, n, z, T) if settings.interface == "cvxpy" else None
-    t1 = time.perf_counter()
-    try:
-        if settings.formulation == "eliminated":
-            Uz, s, Vt = np.linalg.svd(Delta)
-            Dp = Vt[:z].T @ (Uz / s).T  # Delta^+ (T x z)
-            Nul = Vt[z:].T  # basis of null(Delta), T x (T - z)
-            M1 = E @ Dp[:, :n]
-            M2 = E @ Nul
-            # scale the null-space directions to unit columns: Gamma is rescaled back below
-            # (the SDP is better conditioned when E N is weak, i.e. the input nearly lies in
-            # the row space of Delta)
-            nscale = np.maximum(np.linalg.norm(M2, axis=0), 1e-300)
-            if settings.interface == "direct":
-                status, Phi_d, Gam_d = solve_eliminated_direct(
-                    M1,
-                    M2 / nscale,
-                    kappa=kappa,
-                    mu=mu,
-                    lmi_margin=settings.lmi_margin,
-                    cond_cap=settings.cond_cap,
-                    objective=settings.objective,
-                    max_iter=settings.max_iter,
-                )
-                sol = {"Phi": Phi_d, "Gamma": Gam_d}
-            else:
-                status, sol = prob.solve(
-                    kappa=kappa, mu=mu, max_iter=settings.max_iter, M1=M1, M2=M2 / nscale
-                )
-            if sol.get("Gamma") is not None:
-                sol["Gamma"] = sol["Gamma"] / nscale[:, None]
-        else:
-            status, sol = prob.solve(
-                kappa=kappa, mu=mu, max_iter=settings.max_iter, Delta=Delta, E=E
-            )
-    except (cp.error.SolverError, ValueError, ArithmeticError, RuntimeError) as exc:
-        cert.message = f"solver error: {exc}; {HINTS[Status.SDP_FAILED]}"
-        cert.timings = {"sdp": time.perf_counter() - t1}
-        return cert
-    cert.solver_status = str(status)
-    cert.timings = {"sdp": time.perf_counter() - t1, "setup": t1 - t0}
-    if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
-        cert.status = Status.SDP_INFEASIBLE
-        cert.message = f"solver status {status}; {HINTS[Status.SDP_INFEASIBLE]}"
-        return cert
-    if status != cp.OPTIMAL or sol["Phi"] is None:
-        cert.message = f"solver status {status}; {HINTS[Status.SDP_FAILED]}"
-        return cert
-    Phi = 0.5 * (sol["Phi"] + sol["Phi"].T)
-    if settings.formulation == "eliminated":
-        G2, _ = solve_g2(Delta, E, n)
-        Y = Dp[:, :n] @ Phi + Nul @ sol["Gamma"]
-    else:
-        G2, Y = sol["G2"], sol["Y"]
-    try:
-        P = np.linalg.inv(Phi)
-    except np.linalg.LinAlgError:
-        cert.message = "returned Phi is singular; " + HINTS[Status.SDP_FAILED]
-        return cert
-    P = 0.5 * (P + P.T)
-    ev = np.linalg.eigvalsh(P)
-    G = np.hstack([Y @ P, G2])  # G = [G1 G2], G1 = Y P (proof of Theorem 2)
-    cert.status = Status.CERTIFIED
-    cert.P, cert.Phi, cert.Y, cert.G = P, Phi, Y, G
-    cert.K = U @ G  # K = U [Y P, G2]
-    cert.alpha1, cert.alpha2 = float(ev[0]), float(ev[-1])
-    cert.timings["total"] = time.perf_counter() - t0
+    b = solve_iss_batch(
+        Delta[None],
+        E[None],
+        U[None],
+        n=n,
+        kappa=np.array([kappa]),
+        mu=np.array([mu]),
+        D_norm=np.array([D_norm]),
+        settings=settings,
+    )
+    st = Status(int(b.status[0]))
+    cert = ISSCertificate(
+        status=st,
+        message=b.messages[0],
+        kappa=float(kappa),
+        mu=float(mu),
+        rho=float(b.rho[0]),
+        solver_status=b.solver_status[0],
+        timings={"sdp": float(b.t_sdp[0])},
+    )
+    if st == Status.CERTIFIED:
+        cert.P, cert.Phi, cert.Y, cert.G, cert.K = b.P[0], b.Phi[0], b.Y[0], b.G[0], b.K[0]
+        cert.alpha1, cert.alpha2 = float(b.alpha1[0]), float(b.alpha2[0])
     return cert

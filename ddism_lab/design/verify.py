@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ddism_lab.design.ism import ISMDesign
+from ddism_lab.design.ism import ISMBatch, ISMDesign
 from ddism_lab.design.iss import ISSCertificate
 
 __all__ = ["VerifySettings", "verify_subsystem", "CHECKS"]
@@ -24,6 +24,7 @@ CHECKS = (
     "res_thm3",
     "cb_min_eig",
     "theta_slack",
+    "res_B",
 )
 
 
@@ -40,16 +41,20 @@ class VerifySettings:
     eq_tol: float = 1e-6
 
 
-def verify_subsystem(
+def verify_batch(
     Delta: np.ndarray,
     E: np.ndarray,
-    cert: ISSCertificate,
-    ism: ISMDesign | None,
+    Phi: np.ndarray,
+    Y: np.ndarray,
+    G: np.ndarray,
+    kappa: np.ndarray,
+    mu: np.ndarray,
+    ism: ISMBatch | None,
     settings: VerifySettings,
-) -> tuple[bool, str, dict[str, float]]:
-    """Re-check Theorem 2 and Lemma 3 for one subsystem.
+) -> tuple[np.ndarray, list[str], dict[str, np.ndarray]]:
+    """Re-check Theorem 2 and Lemma 3 for a stack of subsystems with the returned numbers.
 
-    Returns ``(ok, message, checks)`` where ``checks`` holds
+    Returns ``(ok (S,), messages, checks)`` where ``checks`` holds (S,) arrays of
 
     - ``phi_min_eig``: ``lambda_min(Phi)`` (must be > 0),
     - ``lmi_max_eig``: ``lambda_max(Y'E' + E Y + mu I + kappa Phi)`` (must be < 0, eq. thm4),
@@ -57,40 +62,96 @@ def verify_subsystem(
       the error of the nonlinearity cancellation, ``B K2 + A [0;I] = E G2 - A (Delta G2 - [0;I])``)
       and ``|Delta Y - [Phi;0]| / |Phi|`` (must be <= ``eq_tol``),
     - ``cb_min_eig``: ``lambda_min(sym(C B))`` (must be > 0),
-    - ``theta_slack``: ``Theta - Gamma ||CB|| / lambda_min(sym(CB))`` (must be > 0, eq. Theta).
+    - ``theta_slack``: ``Theta - Gamma ||CB|| / lambda_min(sym(CB))`` (must be > 0, eq. Theta),
+    - ``res_B``: relative disagreement of the eq. ``lemma_B`` estimate with the joint
+      least-squares ``B`` of both trajectories (must be <= ``eq_tol``).
     """
-    checks = dict.fromkeys(CHECKS, float("nan"))
-    if cert.Phi is None:
-        return False, "no certificate to verify", checks
-    n = E.shape[0]
-    z = Delta.shape[0]
-    Phi, Y, G = cert.Phi, cert.Y, cert.G
-    G2 = G[:, n:]
-    checks["phi_min_eig"] = float(np.linalg.eigvalsh(Phi)[0])
-    L = Y.T @ E.T + E @ Y + cert.mu * np.eye(n) + cert.kappa * Phi
-    checks["lmi_max_eig"] = float(np.linalg.eigvalsh(0.5 * (L + L.T))[-1])
-    J = np.vstack([np.zeros((n, z - n)), np.eye(z - n)])
-    # absolute residuals: the closed loop's cancellation error is B K2 + A J = E G2 - A (Delta G2 - J)
-    checks["res_thm1"] = float(np.abs(E @ G2).max(initial=0.0))
-    checks["res_thm2"] = float(np.abs(Delta @ G2 - J).max(initial=0.0))
-    checks["res_thm3"] = float(
-        np.abs(Delta @ Y - np.vstack([Phi, np.zeros((z - n, n))])).max() / np.abs(Phi).max()
-    )
-    problems = []
-    if not checks["phi_min_eig"] > 0:
-        problems.append(f"Phi not positive definite (lambda_min={checks['phi_min_eig']:.3g})")
-    if not checks["lmi_max_eig"] < 0:
-        problems.append(f"LMI thm4 violated (lambda_max={checks['lmi_max_eig']:.3g} >= 0)")
-    for k in ("res_thm1", "res_thm2", "res_thm3"):
-        if not checks[k] <= settings.eq_tol:
-            problems.append(f"{k[4:]} residual {checks[k]:.3g} > verify.eq_tol={settings.eq_tol:g}")
+    S, n = E.shape[:2]
+    z = Delta.shape[1]
+    checks = {k: np.full(S, np.nan) for k in CHECKS}
+    ok = np.isfinite(Phi).reshape(S, -1).all(axis=1) & np.isfinite(Y).reshape(S, -1).all(axis=1)
+    ok &= np.isfinite(G).reshape(S, -1).all(axis=1)
+    msgs = ["no certificate to verify"] * S
+    if not ok.any():
+        return np.zeros(S, bool), msgs, checks
+    w = np.flatnonzero(ok)
+    De, Ee, Ph, Yw, G2 = Delta[w], E[w], Phi[w], Y[w], G[w][:, :, n:]
+    I = np.eye(n)
+    checks["phi_min_eig"][w] = np.linalg.eigvalsh(Ph)[:, 0]
+    EY = Ee @ Yw
+    L = EY + np.swapaxes(EY, 1, 2) + mu[w, None, None] * I + kappa[w, None, None] * Ph
+    checks["lmi_max_eig"][w] = np.linalg.eigvalsh(0.5 * (L + np.swapaxes(L, 1, 2)))[:, -1]
+    J = np.concatenate([np.zeros((n, z - n)), np.eye(z - n)])
+    checks["res_thm1"][w] = np.abs(Ee @ G2).reshape(w.size, -1).max(axis=1, initial=0.0)
+    checks["res_thm2"][w] = np.abs(De @ G2 - J).reshape(w.size, -1).max(axis=1, initial=0.0)
+    Phi0 = np.concatenate([Ph, np.zeros((w.size, z - n, n))], axis=1)
+    checks["res_thm3"][w] = np.abs(De @ Yw - Phi0).reshape(w.size, -1).max(axis=1) / np.abs(
+        Ph
+    ).reshape(w.size, -1).max(axis=1)
     if ism is not None:
-        checks["cb_min_eig"] = ism.CB_min_eig
-        checks["theta_slack"] = ism.Theta - ism.theta_bound
-        if not ism.CB_min_eig > 0:
-            problems.append(f"C_i B_i not positive definite (lambda_min={ism.CB_min_eig:.3g})")
-        if not ism.Theta > ism.theta_bound:
-            problems.append(
-                f"Theta_i={ism.Theta:.6g} does not exceed the bound {ism.theta_bound:.6g}"
-            )
-    return (not problems), "; ".join(problems), checks
+        checks["cb_min_eig"] = np.asarray(ism.CB_min_eig, float).copy()
+        checks["theta_slack"] = np.asarray(ism.Theta - ism.theta_bound, float)
+        checks["res_B"] = np.asarray(ism.res_B, float).copy()
+    out = np.zeros(S, bool)
+    for r in w:
+        problems = []
+        c = {k: v[r] for k, v in checks.items()}
+        if not c["phi_min_eig"] > 0:
+            problems.append(f"Phi not positive definite (lambda_min={c['phi_min_eig']:.3g})")
+        if not c["lmi_max_eig"] < 0:
+            problems.append(f"LMI thm4 violated (lambda_max={c['lmi_max_eig']:.3g} >= 0)")
+        for k in ("res_thm1", "res_thm2", "res_thm3"):
+            if not c[k] <= settings.eq_tol:
+                problems.append(f"{k[4:]} residual {c[k]:.3g} > verify.eq_tol={settings.eq_tol:g}")
+        if ism is not None:
+            if not c["cb_min_eig"] > 0:
+                problems.append(f"C_i B_i not positive definite (lambda_min={c['cb_min_eig']:.3g})")
+            if not c["res_B"] <= settings.eq_tol:
+                problems.append(
+                    f"B_i estimate (eq. lemma_B) disagrees with the joint least-squares check by "
+                    f"{c['res_B']:.3g} > verify.eq_tol={settings.eq_tol:g}"
+                )
+            if not c["theta_slack"] > 0:
+                problems.append(
+                    f"Theta_i={ism.Theta[r]:.6g} does not exceed the bound {ism.theta_bound[r]:.6g}"
+                )
+        out[r] = not problems
+        msgs[r] = "; ".join(problems)
+    return out, msgs, checks
+
+
+def verify_subsystem(
+    Delta: np.ndarray,
+    E: np.ndarray,
+    cert: ISSCertificate,
+    ism: ISMDesign | None,
+    settings: VerifySettings,
+) -> tuple[bool, str, dict[str, float]]:
+    """Re-check one subsystem; see :func:`verify_batch` for the checks."""
+    if cert.Phi is None:
+        return False, "no certificate to verify", dict.fromkeys(CHECKS, float("nan"))
+    ib = None
+    if ism is not None:
+        ib = ISMBatch(
+            np.array([int(ism.status)]),
+            [ism.message],
+            ism.B_hat[None],
+            ism.C[None],
+            ism.CB[None],
+            np.array([ism.Theta]),
+            np.array([ism.theta_bound]),
+            np.array([ism.CB_min_eig]),
+            np.array([ism.res_Q]),
+        )
+    ok, msgs, checks = verify_batch(
+        Delta[None],
+        E[None],
+        cert.Phi[None],
+        cert.Y[None],
+        cert.G[None],
+        np.array([cert.kappa]),
+        np.array([cert.mu]),
+        ib,
+        settings,
+    )
+    return bool(ok[0]), msgs[0], {k: float(v[0]) for k, v in checks.items()}
