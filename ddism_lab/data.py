@@ -75,7 +75,7 @@ class CollectionSettings:
     internal_input: str = "random"
     internal_amplitude: float = 1.0
     derivative: str = "exact"
-    substeps: int = 10
+    substeps: int = 4
     prbs_hold: int = 1
 
     def __post_init__(self) -> None:

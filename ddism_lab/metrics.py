@@ -7,7 +7,7 @@ RT (s per subsystem)
     The wall time of the whole design (``design_wall_s``) is reported beside it.
 MU (Mbit per subsystem)
     peak resident memory of the run (this process plus its worker processes, sampled every
-    20 ms) above the post-import baseline, divided by ``N``, in megabits (1 Mbit = 1e6 bit).
+    50 ms) above the post-import baseline, divided by ``N``, in megabits (1 Mbit = 1e6 bit).
     The bytes of design results and data held per subsystem are reported beside it
     (``held_bytes_per_subsystem``), which is what stays constant in ``N``.
 """
@@ -52,7 +52,7 @@ class PeakRSS:
         Largest RSS seen, bytes.
     """
 
-    def __init__(self, interval: float = 0.02) -> None:
+    def __init__(self, interval: float = 0.05) -> None:
         self.interval = interval
         self.baseline = 0
         self.peak = 0

@@ -30,8 +30,9 @@ def effective_jobs(n_jobs: int) -> int:
 def plan_shards(indices: np.ndarray, n_jobs: int, shard_size: int | None) -> list[np.ndarray]:
     """Cut ``indices`` into contiguous shards.
 
-    With ``shard_size=None`` the size is chosen so that each worker gets about 4 shards
-    (load balance) but no shard has fewer than 32 or more than 4096 subsystems.
+    With ``shard_size=None`` the size is chosen so that each worker gets about 2 shards
+    (load balance against per-call overheads of the vectorised collection) but no shard has
+    fewer than 32 or more than 4096 subsystems.
 
     Examples
     --------
@@ -43,7 +44,7 @@ def plan_shards(indices: np.ndarray, n_jobs: int, shard_size: int | None) -> lis
         return []
     if shard_size is None:
         jobs = effective_jobs(n_jobs)
-        shard_size = int(np.clip(np.ceil(indices.size / (4 * jobs)), 32, 4096))
+        shard_size = int(np.clip(np.ceil(indices.size / (2 * jobs)), 32, 4096))
     return [indices[k : k + shard_size] for k in range(0, indices.size, shard_size)]
 
 

@@ -60,12 +60,19 @@ def _settings(max_iter: int) -> clarabel.DefaultSettings:
     s = clarabel.DefaultSettings()
     s.verbose = False
     s.max_iter = int(max_iter)
+    # 2x2 .. nxn PSD blocks have nothing to decompose; skipping the analysis halves setup time
+    s.chordal_decomposition_enable = False
     return s
 
 
 @lru_cache(maxsize=32)
 def _structure(n: int, r: int, objective: str):
-    """Constant parts of the conic problem for a shape: (A template, b, q, cones, pattern)."""
+    """Constant parts of the conic problem for a shape.
+
+    Returns the dense template of ``A`` (data-independent blocks filled), the linear maps
+    from ``vec(M1)`` and ``vec(M2)`` to the thm4 block, ``q``, the cones, the CSC pattern
+    and ``svec(I)``.
+    """
     Eb = _bases(n)
     kphi = Eb.shape[0]
     nv = kphi + r * n + 1
@@ -75,16 +82,32 @@ def _structure(n: int, r: int, objective: str):
     n_blocks = 4 if objective == "max_alpha1" else 2
     rows = n_blocks * d + (0 if objective == "max_alpha1" else 1)
     A = np.zeros((rows, nv))
-    b = np.zeros(rows)
-    # block 0 (thm4) is data-dependent; filled per solve
-    # block 1: Phi - eps I in PSD -> s = svec(Phi) - eps svec(I)
-    A[d : 2 * d, :kphi] = -sE
+    A[:d, :kphi] = 0.0  # thm4 block: data-dependent
+    A[d : 2 * d, :kphi] = -sE  # Phi - eps I in PSD
     if objective == "max_alpha1":
         A[2 * d : 3 * d, :kphi] = sE  # t I - Phi in PSD
         A[2 * d : 3 * d, -1] = -sI
         A[3 * d : 4 * d, :kphi] = -sE  # Phi - (t / cap) I in PSD (t column set per solve)
     else:
         A[-1, -1] = 1.0  # feasibility: t pinned to 0 by a zero cone
+    # thm4 block is linear in M1 (through M1 E_k + E_k M1') and in M2 (through
+    # M2 e_p e_q' + e_q e_p' M2'): precompute the maps vec(M) -> block entries
+    T1 = np.zeros((d, kphi, n * n))
+    for a in range(n):
+        for c in range(n):
+            Mb = np.zeros((n, n))
+            Mb[a, c] = 1.0
+            ME = Mb @ Eb
+            T1[:, :, a * n + c] = svec(ME + np.swapaxes(ME, -1, -2)).T
+    T2 = np.zeros((d, r * n, n * r))
+    for p in range(r):
+        for qq in range(n):
+            for a in range(n):
+                L = np.zeros((n, n))
+                L[a, qq] += 1.0
+                L[qq, a] += 1.0
+                # coefficient of M2[a, p] in the column of Gamma[p, qq]
+                T2[:, p * n + qq, a * r + p] = svec(L)
     q = np.zeros(nv)
     if objective == "max_alpha1":
         q[-1] = 1.0
@@ -94,7 +117,87 @@ def _structure(n: int, r: int, objective: str):
     indices = np.tile(np.arange(rows, dtype=np.int64), nv)
     indptr = np.arange(0, rows * nv + 1, rows, dtype=np.int64)
     P = sp.csc_matrix((nv, nv))
-    return A, b, q, cones, indices, indptr, P, sI, kphi, d
+    # one dense-pattern CSC matrix per shape; its data are overwritten before each solve
+    # (Clarabel copies the matrix into its own storage, so reuse is safe)
+    Acsc = sp.csc_matrix((np.zeros(rows * nv), indices, indptr), shape=(rows, nv))
+    return {
+        "Acsc": Acsc,
+        "A": A,
+        "T1": T1,
+        "T2": T2,
+        "sE": sE,
+        "q": q,
+        "cones": cones,
+        "indices": indices,
+        "indptr": indptr,
+        "P": P,
+        "sI": sI,
+        "kphi": kphi,
+        "d": d,
+        "rows": rows,
+        "nv": nv,
+    }
+
+
+def assemble_batch(
+    M1: np.ndarray,
+    M2: np.ndarray,
+    kappa: np.ndarray,
+    mu: np.ndarray,
+    *,
+    lmi_margin: float,
+    cond_cap: float,
+    objective: str,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Conic data ``A`` (S, rows, nv) and ``b`` (S, rows) for a stack of subsystems."""
+    S, n, _ = M1.shape
+    r = M2.shape[2]
+    st = _structure(n, r, objective)
+    d, kphi = st["d"], st["kphi"]
+    A = np.broadcast_to(st["A"], (S, *st["A"].shape)).copy()
+    A[:, :d, :kphi] = (
+        np.einsum("dkj,sj->sdk", st["T1"], M1.reshape(S, -1))
+        + np.asarray(kappa, float)[:, None, None] * st["sE"]
+    )
+    if r:
+        A[:, :d, kphi : kphi + r * n] = np.einsum("dkj,sj->sdk", st["T2"], M2.reshape(S, -1))
+    if objective == "max_alpha1":
+        A[:, 3 * d : 4 * d, -1] = st["sI"] / float(cond_cap)
+    b = np.zeros((S, st["rows"]))
+    eps = float(lmi_margin)
+    b[:, :d] = -(np.asarray(mu, float)[:, None] + eps) * st["sI"]
+    b[:, d : 2 * d] = -eps * st["sI"]
+    return A, b
+
+
+_LABELS = {
+    "Solved": "optimal",
+    "PrimalInfeasible": "infeasible",
+    "DualInfeasible": "unbounded",
+    "AlmostSolved": "optimal_inaccurate",
+    "AlmostPrimalInfeasible": "infeasible_inaccurate",
+}
+
+
+def solve_assembled(
+    A: np.ndarray, b: np.ndarray, n: int, r: int, objective: str, max_iter: int = 200
+) -> tuple[str, np.ndarray | None, np.ndarray | None]:
+    """Solve one assembled problem; returns ``(status, Phi, Gamma)``."""
+    st = _structure(n, r, objective)
+    Acsc = st["Acsc"]
+    Acsc.data[:] = A.ravel(order="F")
+    solver = clarabel.DefaultSolver(st["P"], st["q"], Acsc, b, st["cones"], _settings(max_iter))
+    sol = solver.solve()
+    label = _LABELS.get(str(sol.status), str(sol.status).lower())
+    if label != "optimal":
+        return label, None, None
+    x = np.asarray(sol.x)
+    kphi = st["kphi"]
+    r_idx, c_idx, _ = _triu(n)
+    Phi = np.zeros((n, n))
+    Phi[r_idx, c_idx] = x[:kphi]
+    Phi[c_idx, r_idx] = x[:kphi]
+    return "optimal", Phi, x[kphi : kphi + r * n].reshape(r, n)
 
 
 def solve_eliminated_direct(
@@ -108,49 +211,17 @@ def solve_eliminated_direct(
     objective: str,
     max_iter: int = 200,
 ) -> tuple[str, np.ndarray | None, np.ndarray | None]:
-    """Solve the eliminated Theorem-2 SDP; returns ``(status, Phi, Gamma)``.
+    """Solve the eliminated Theorem-2 SDP for one subsystem; returns ``(status, Phi, Gamma)``.
 
     ``status`` is ``"optimal"``, ``"infeasible"`` or another lower-case Clarabel status.
     """
-    n = M1.shape[0]
-    r = M2.shape[1]
-    A0, b0, q, cones, indices, indptr, P, sI, kphi, d = _structure(n, r, objective)
-    Eb = _bases(n)
-    eps = float(lmi_margin)
-    A = A0.copy()
-    b = b0.copy()
-    # thm4: s = -L(x) in PSD, L(x) = L0 + sum_k x_k L_k -> A_k = svec(L_k), b = -svec(L0)
-    ME = M1 @ Eb
-    A[:d, :kphi] = svec(ME + np.swapaxes(ME, -1, -2) + kappa * Eb).T
-    if r:
-        # Gamma entry (p, q): M2 e_p e_q' + e_q e_p' M2'
-        Lg = np.zeros((r, n, n, n))
-        for p in range(r):
-            for qq in range(n):
-                Lg[p, qq, :, qq] += M2[:, p]
-                Lg[p, qq, qq, :] += M2[:, p]
-        A[:d, kphi : kphi + r * n] = svec(Lg.reshape(r * n, n, n)).T
-    b[:d] = -(mu + eps) * sI
-    b[d : 2 * d] = -eps * sI
-    if objective == "max_alpha1":
-        A[3 * d : 4 * d, -1] = sI / float(cond_cap)
-    Acsc = sp.csc_matrix((A.ravel(order="F"), indices, indptr), shape=A.shape)
-    solver = clarabel.DefaultSolver(P, q, Acsc, b, cones, _settings(int(max_iter)))
-    sol = solver.solve()
-    status = str(sol.status)
-    label = {
-        "Solved": "optimal",
-        "PrimalInfeasible": "infeasible",
-        "DualInfeasible": "unbounded",
-        "AlmostSolved": "optimal_inaccurate",
-        "AlmostPrimalInfeasible": "infeasible_inaccurate",
-    }.get(status, status.lower())
-    if label != "optimal":
-        return label, None, None
-    x = np.asarray(sol.x)
-    r_idx, c_idx, _ = _triu(n)
-    Phi = np.zeros((n, n))
-    Phi[r_idx, c_idx] = x[:kphi]
-    Phi[c_idx, r_idx] = x[:kphi]
-    Gam = x[kphi : kphi + r * n].reshape(r, n)
-    return "optimal", Phi, Gam
+    A, b = assemble_batch(
+        M1[None],
+        M2[None],
+        np.array([kappa]),
+        np.array([mu]),
+        lmi_margin=lmi_margin,
+        cond_cap=cond_cap,
+        objective=objective,
+    )
+    return solve_assembled(A[0], b[0], M1.shape[0], M2.shape[1], objective, max_iter)

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import cvxpy as cp
 import numpy as np
 
-from ddism_lab.design.direct import solve_eliminated_direct
+from ddism_lab.design.direct import assemble_batch, solve_assembled
 from ddism_lab.design.status import HINTS, Status
 
 __all__ = [
@@ -477,6 +477,16 @@ def solve_iss_batch(
         M2s = M2 / nscale[:, None, :]
         G2, _ = solve_g2(Delta, E, n)
     prob = get_problem(settings, n, z, T) if settings.interface == "cvxpy" else None
+    if settings.interface == "direct":
+        A_all, b_all = assemble_batch(
+            M1,
+            M2s,
+            kappa,
+            mu,
+            lmi_margin=settings.lmi_margin,
+            cond_cap=settings.cond_cap,
+            objective=settings.objective,
+        )
     t_setup = (time.perf_counter() - t0) / S
     Gam = np.zeros((S, T - z, n))
     for r in range(S):
@@ -487,15 +497,8 @@ def solve_iss_batch(
                     kappa=kappa[r], mu=mu[r], max_iter=settings.max_iter, Delta=Delta[r], E=E[r]
                 )
             elif settings.interface == "direct":
-                status, Phi_r, Gam_r = solve_eliminated_direct(
-                    M1[r],
-                    M2s[r],
-                    kappa=kappa[r],
-                    mu=mu[r],
-                    lmi_margin=settings.lmi_margin,
-                    cond_cap=settings.cond_cap,
-                    objective=settings.objective,
-                    max_iter=settings.max_iter,
+                status, Phi_r, Gam_r = solve_assembled(
+                    A_all[r], b_all[r], n, T - z, settings.objective, settings.max_iter
                 )
                 sol = {"Phi": Phi_r, "Gamma": Gam_r}
             else:
