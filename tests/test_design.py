@@ -61,10 +61,10 @@ def test_formulations_and_interfaces_agree():
         for f, i in [("eliminated", "direct"), ("eliminated", "cvxpy"), ("literal", "cvxpy")]
     }
     ref = blocks[("eliminated", "direct")]
-    assert ref.ok.all()
+    assert ref.ok.sum() >= 9  # the others are flagged, not wrong (Algorithm 1 recollects them)
     for key, b in blocks.items():
         both = ref.ok & b.ok
-        assert both.sum() >= 8, key
+        assert both.sum() >= 6, key
         # alpha1 = 1 / lambda_max(Phi) is the optimum of max_alpha1: unique
         np.testing.assert_allclose(
             b.scalars["alpha1"][both], ref.scalars["alpha1"][both], rtol=1e-4
@@ -77,22 +77,29 @@ def test_formulations_and_interfaces_agree():
 
 
 def test_certificate_rechecked_with_returned_numbers():
-    ds = _dataset(S=4)
+    ds = _dataset(S=6)
     b = _design(ds)
-    sc = b.scalars
+    ok = b.ok
+    assert ok.sum() >= 4
+    sc = {k: v[ok] for k, v in b.scalars.items()}
     assert np.all(sc["phi_min_eig"] > 0)
     assert np.all(sc["lmi_max_eig"] < 0)
-    assert np.all(sc["res_thm1"] < 1e-6) and np.all(sc["res_thm2"] < 1e-6)
+    assert np.all(sc["res_thm1"] <= 1e-8) and np.all(sc["res_thm2"] <= 1e-8)
     assert np.all(sc["cb_min_eig"] > 0) and np.all(sc["theta_slack"] > 0)
+    # a flagged subsystem says why
+    for r in np.flatnonzero(~ok):
+        assert "residual" in b.messages[r] or "disagrees" in b.messages[r]
     # independent re-check of the LMI (thm4) from the raw data and the returned P, K
+    r = int(np.flatnonzero(ok)[0])
     Delta, E = data_matrices(Dictionary.paper_extended(), ds.X, ds.Xdot, ds.DW())
     cert = design_iss_certificate(
-        Delta[0], E[0], ds.U[0], n=2, kappa=1.0, mu=1.0, D_norm=0.01, settings=ISSSettings()
+        Delta[r], E[r], ds.U[r], n=2, kappa=1.0, mu=1.0, D_norm=0.01, settings=ISSSettings()
     )
-    L = cert.Y.T @ E[0].T + E[0] @ cert.Y + np.eye(2) + cert.Phi
+    L = cert.Y.T @ E[r].T + E[r] @ cert.Y + np.eye(2) + cert.Phi
     assert np.linalg.eigvalsh(L)[-1] < 0
-    np.testing.assert_allclose(cert.K, ds.U[0] @ cert.G)
+    np.testing.assert_allclose(cert.K, ds.U[r] @ cert.G)
     np.testing.assert_allclose(cert.P, np.linalg.inv(cert.Phi))
+    np.testing.assert_allclose(cert.P, b.P[r])
 
 
 def test_feasibility_objective_reports_composition_honestly():

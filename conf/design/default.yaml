@@ -7,7 +7,7 @@ lmi_margin: 1.0e-6         # strict LMI margin eps
 cond_cap: 100.0            # cap on cond(Phi_i) for max_alpha1
 rank_tol: 1.0e-13          # relative singular-value threshold for rank(Delta_i)
 residual_tol: 1.0e-6       # data equations (Lemma 1) relative residual
-eq_tol: 1.0e-6             # a-posteriori equality residuals
+eq_tol: 1.0e-8             # a-posteriori equality residuals (bound the nonlinearity-cancellation error of K_i)
 max_iter: 200              # Clarabel iterations
 max_rounds: 3              # Algorithm 1 "collect again" rounds
 T_growth: 2.0              # T grows by this factor each round

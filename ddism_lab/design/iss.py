@@ -399,7 +399,11 @@ def solve_g2(Delta: np.ndarray, E: np.ndarray, n: int) -> tuple[np.ndarray, np.n
     A = np.concatenate([Delta, E], axis=1)
     # row scaling keeps the least-squares problem balanced between the two blocks
     scale = 1.0 / np.maximum(np.linalg.norm(A, axis=2, keepdims=True), 1e-300)
-    G2 = np.linalg.pinv(A * scale, rcond=1e-15) @ (J[None] * scale)
+    As = A * scale
+    pinv = np.linalg.pinv(As, rcond=1e-15)
+    G2 = pinv @ (J[None] * scale)
+    # one step of iterative refinement recovers most of what cond(Delta) costs in accuracy
+    G2 = G2 + pinv @ ((J[None] - A @ G2) * scale)
     res = np.abs(A @ G2 - J).reshape(S, -1).max(axis=1)
     return (G2[0], res[0]) if single else (G2, res)
 

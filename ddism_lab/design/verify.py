@@ -38,7 +38,7 @@ class VerifySettings:
         Relative tolerance on the equalities thm1-thm3.
     """
 
-    eq_tol: float = 1e-6
+    eq_tol: float = 1e-8
 
 
 def verify_batch(
