@@ -92,13 +92,31 @@ def design_shard_task(task: dict) -> DesignBlock:
 
 # ---------------------------------------------------------------- driver side
 def design_network(
-    network: Network, settings: RunSettings, *, log_fn=None
+    network: Network,
+    settings: RunSettings,
+    *,
+    kappa: np.ndarray | None = None,
+    mu: np.ndarray | None = None,
+    log_fn=None,
 ) -> tuple[DesignBlock, NetworkCertificate, list, dict]:
-    """Algorithm 1 over the whole network, in parallel shards; returns timings too."""
+    """Algorithm 1 over the whole network, in parallel shards; returns timings too.
+
+    Parameters
+    ----------
+    network : Network
+    settings : RunSettings
+    kappa, mu : ndarray, shape (N,), optional
+        Per-subsystem ``kappa_i``, ``mu_i`` (default: the config's scalars for all).
+    log_fn : callable, optional
+        Receives one line per Algorithm-1 round.
+    """
     N = network.n_subsystems
     n, m, z = network.n_states, network.plant.n_inputs, network.dictionary.n_features
-    kappa = np.full(N, settings.kappa)
-    mu = np.full(N, settings.mu)
+    kappa = np.full(N, settings.kappa) if kappa is None else np.asarray(kappa, float)
+    mu = np.full(N, settings.mu) if mu is None else np.asarray(mu, float)
+    for name, v in (("kappa", kappa), ("mu", mu)):
+        if v.shape != (N,) or not np.all(v > 0):
+            raise ValueError(f"{name} must be {N} positive numbers (design.{name} > 0)")
     plant_d = network.plant.to_dict()
     dict_d = network.dictionary.to_spec()
     lost: list[dict] = []

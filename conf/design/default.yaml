@@ -12,3 +12,4 @@ max_iter: 200              # Clarabel iterations
 max_rounds: 3              # Algorithm 1 "collect again" rounds
 T_growth: 2.0              # T grows by this factor each round
 interface: direct          # direct (eliminated SDP assembled by hand, straight to Clarabel) | cvxpy (DPP-compiled)
+b_tol: 1.0e-6              # relative check of the B_i estimate (eq. lemma_B) against joint least squares

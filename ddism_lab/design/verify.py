@@ -35,10 +35,14 @@ class VerifySettings:
     Parameters
     ----------
     eq_tol : float
-        Relative tolerance on the equalities thm1-thm3.
+        Tolerance on the equalities thm1-thm3 (they bound the cancellation error of ``K_i``).
+    b_tol : float
+        Tolerance on the relative disagreement of the ``B_i`` estimate with its check
+        (``B_i`` only enters ``C_i B_i`` and ``Theta_i``, which carry a margin).
     """
 
     eq_tol: float = 1e-8
+    b_tol: float = 1e-6
 
 
 def verify_batch(
@@ -64,7 +68,7 @@ def verify_batch(
     - ``cb_min_eig``: ``lambda_min(sym(C B))`` (must be > 0),
     - ``theta_slack``: ``Theta - Gamma ||CB|| / lambda_min(sym(CB))`` (must be > 0, eq. Theta),
     - ``res_B``: relative disagreement of the eq. ``lemma_B`` estimate with the joint
-      least-squares ``B`` of both trajectories (must be <= ``eq_tol``).
+      least-squares ``B`` of both trajectories (must be <= ``b_tol``).
     """
     S, n = E.shape[:2]
     z = Delta.shape[1]
@@ -106,10 +110,10 @@ def verify_batch(
         if ism is not None:
             if not c["cb_min_eig"] > 0:
                 problems.append(f"C_i B_i not positive definite (lambda_min={c['cb_min_eig']:.3g})")
-            if not c["res_B"] <= settings.eq_tol:
+            if not c["res_B"] <= settings.b_tol:
                 problems.append(
                     f"B_i estimate (eq. lemma_B) disagrees with the joint least-squares check by "
-                    f"{c['res_B']:.3g} > verify.eq_tol={settings.eq_tol:g}"
+                    f"{c['res_B']:.3g} > design.b_tol={settings.b_tol:g}"
                 )
             if not c["theta_slack"] > 0:
                 problems.append(
