@@ -187,6 +187,30 @@ def design_network(
     return block, cert, reports, {"compose_s": t_compose[0], "lost_shards": lost}
 
 
+def tune_kappa(network: Network, settings: RunSettings, *, n_samples: int = 8):
+    """Per-subsystem ``kappa_i`` maximising the small-gain margin (see ``design.tuning``).
+
+    ``alpha1(kappa)`` is sampled from the SDPs of ``n_samples`` subsystems' data (collected
+    with a separate seed stream, round -1), then every ``kappa_j`` is chosen from its inflow.
+    """
+    from ddism_lab.design.tuning import alpha1_curve, choose_kappa
+
+    N = network.n_subsystems
+    idx = np.unique(np.linspace(0, N - 1, min(n_samples, N)).astype(np.int64))
+    D, Dn = network.coupling_for(idx)
+    plant = Plant(network.plant)
+    ds = collect_trajectories(plant, settings.data, idx, D, Dn, seed=settings.seed, round_=10**6)
+    curve = alpha1_curve(ds, network.dictionary, settings.design.iss, mu=settings.mu)
+    rho = network.D_norm() ** 2 / settings.mu
+    inflow = network.interconnection.out_sum(rho)
+    kappa = choose_kappa(curve, inflow, mu=1.0)
+    return kappa, {
+        "curve": curve.to_dict(),
+        "kappa_min": float(kappa.min()),
+        "kappa_max": float(kappa.max()),
+    }
+
+
 def write_json_atomic(path: Path, obj: Any) -> None:
     """Write JSON to ``path`` via a temporary file and rename (never half-written)."""
     path = Path(path)
@@ -306,8 +330,15 @@ def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
         log.info(msg)
 
     t0 = time.perf_counter()
+    design_cfg = dict(plain.get("design") or {})
     with PeakRSS() as mem:
-        block, cert, reports, extra = design_network(network, settings, log_fn=log_fn)
+        kappa, tuning = None, None
+        if design_cfg.get("tune_kappa", False):
+            kappa, tuning = tune_kappa(
+                network, settings, n_samples=int(design_cfg.get("tune_samples", 8))
+            )
+            log_fn(f"tuned kappa_i in [{kappa.min():.4g}, {kappa.max():.4g}]")
+        block, cert, reports, extra = design_network(network, settings, kappa=kappa, log_fn=log_fn)
     wall = time.perf_counter() - t0
     stage = {k: float(v.sum()) for k, v in block.timings.items()}
     stage["compose"] = extra["compose_s"]
@@ -355,6 +386,7 @@ def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
             "shard_size": settings.parallel.shard_size,
         },
         "paper": settings.paper,
+        "tuning": tuning,
         "sim": None,
     }
     if out is not None:

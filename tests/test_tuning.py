@@ -1,0 +1,36 @@
+"""Automatic kappa_i tuning: margins at least the paper's hand-picked ones (issue: beyond)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import PAPER_EXPERIMENTS, designed
+
+from ddism_lab.design.tuning import KappaCurve, choose_kappa
+
+
+@pytest.mark.parametrize("experiment", PAPER_EXPERIMENTS)
+def test_tuned_margin_beats_the_paper(experiment):
+    res = designed(experiment, "design.tune_kappa=true")
+    m = res.metrics
+    assert m["certified"] and m["n_failed"] == 0
+    assert m["kappa"] >= m["paper"]["kappa"]
+    assert m["tuning"]["kappa_min"] > 0
+    # every subsystem's own margin reaches the network's
+    assert np.all(-res.certificate.Xi >= m["kappa"] - 1e-12)
+
+
+def test_choose_kappa_is_max_min_with_mildest_gains():
+    curve = KappaCurve(np.array([0.5, 1.0, 2.0, 4.0]), np.array([0.4, 0.3, 0.2, 0.05]))
+    inflow = np.array([0.0, 0.06, 0.06, 0.0])
+    k = choose_kappa(curve, inflow)
+    margins = k - inflow / np.interp(k, curve.kappa, curve.alpha1)
+    # the network margin is the best achievable for the bottleneck subsystems
+    best = max(kk - 0.06 / a for kk, a in zip(curve.kappa, curve.alpha1, strict=True))
+    assert margins.min() == pytest.approx(best)
+    assert k[0] == k[3] == min(kk for kk in curve.kappa if kk >= best)
+
+
+def test_choose_kappa_refuses_an_infeasible_curve():
+    with pytest.raises(ValueError, match="no kappa"):
+        choose_kappa(KappaCurve(np.array([1.0]), np.array([np.nan])), np.zeros(3))
