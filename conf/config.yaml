@@ -1,5 +1,8 @@
 # ddism_lab root config. `ddism-lab experiment=paper_ring` fixes a whole run in one file.
+# The schema (ddism_lab/config.py: RootConf) types every group; it is registered when
+# ddism_lab.config is imported and is optional so that a bare compose still works.
 defaults:
+  - optional schema@_global_: ddism
   - _self_
   - plant: paper_nonlinear
   - dictionary: paper_extended
@@ -16,6 +19,9 @@ defaults:
 
 seed: 0
 experiment_name: custom
+# resume=true: a relaunched sweep (same hydra.sweep.dir) skips jobs whose folder already holds
+# COMPLETE + metrics.json for the same config, and re-runs the others.
+resume: false
 paper: {}
 
 hydra:
@@ -25,4 +31,5 @@ hydra:
     dir: ${paths.output_dir}/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}
   job:
+    name: ddism_lab
     chdir: false

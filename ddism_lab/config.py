@@ -1,11 +1,40 @@
-"""Validation of the composed Hydra config into frozen settings objects.
+"""Structured config schemas and validation of the composed Hydra config.
 
-Every check runs before any work starts and names the offending key and the fix
-(e.g. ``design.kappa must be a number > 0, got 'abc'``).
+Two layers, both run before any design work starts:
+
+1. **Schemas** (dataclasses registered in Hydra's ConfigStore as the optional group
+   ``schema@_global_: ddism``, first in ``conf/config.yaml``'s defaults list). Hydra merges every
+   YAML file and every command-line override into them, so a value of the wrong type fails at
+   composition with the key named (``ddism-lab design.kappa=abc`` -> ``Value 'abc' of type 'str'
+   could not be converted to Float ... full_key: design.kappa``) and a misspelt key in a YAML
+   file is refused (``Key 'kapa' not in 'DesignConf'``). Importing this module registers them.
+2. :func:`validate_config`: ranges and cross-field rules, each message naming the key and the
+   fix (``design.kappa must be > 0, got -1``): ``data.T`` against the dictionary size ``z_i``
+   (Lemma 1 needs ``T > z_i`` for full row rank), ``kappa_i, mu_i > 0``, a known topology
+   (:data:`ddism_lab.topology.TOPOLOGIES`), known excitation / derivative / formulation /
+   objective, ``ism.C`` of shape ``m x n``, ``sim.dt <= sim.control_period`` when the simulator
+   is enabled and ``parallel.n_jobs != 0``.
+
+Examples
+--------
+>>> base = {"plant": {"f": ["x1 + x2", "x1**2"], "B": [[0.0], [1.0]], "gamma": ["0"],
+...                   "gamma_bound": 0.0},
+...         "dictionary": {"kind": "paper_extended"},
+...         "topology": {"name": "ring", "n_subsystems": 4, "weight": 0.01},
+...         "data": {"T": 10, "tau": 0.01}, "design": {"kappa": 1.0, "mu": 1.0}}
+>>> validate_config(base).n_features
+9
+>>> validate_config({**base, "topology": {**base["topology"], "name": "hypercube"}})
+Traceback (most recent call last):
+    ...
+ddism_lab.config.ConfigError: topology.name='hypercube' is not a known topology; known: \
+fully_connected, ring, line, star, binary_tree, grid, torus, erdos_renyi, small_world, edge_list
 """
 
 from __future__ import annotations
 
+import logging
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -15,10 +44,27 @@ import numpy as np
 from ddism_lab.data import CollectionSettings, DataError
 from ddism_lab.design.algorithm import DesignSettings
 from ddism_lab.design.ism import ISMSettings, ISMSettingsError
-from ddism_lab.design.iss import ISSSettings, ISSSettingsError
+from ddism_lab.design.iss import FORMULATIONS, OBJECTIVES, ISSSettings, ISSSettingsError
 from ddism_lab.design.verify import VerifySettings
 
-__all__ = ["ConfigError", "RunSettings", "ParallelSettings", "validate_config", "to_plain"]
+__all__ = [
+    "ConfigError",
+    "RunSettings",
+    "ParallelSettings",
+    "validate_config",
+    "to_plain",
+    "register_configs",
+    "RootConf",
+    "TopologyConf",
+    "DataConf",
+    "DesignConf",
+    "ISMConf",
+    "ParallelConf",
+    "PathsConf",
+    "CONFIG_ERRORS",
+]
+
+log = logging.getLogger("ddism_lab")
 
 
 class ConfigError(ValueError):
@@ -28,6 +74,128 @@ class ConfigError(ValueError):
 BACKENDS = ("loky", "threading", "sequential", "dask")
 
 
+# ---------------------------------------------------------------------------------- schemas
+@dataclass
+class TopologyConf:
+    """Schema of the ``topology`` group (see :func:`ddism_lab.topology.build_topology`)."""
+
+    name: str = "ring"
+    n_subsystems: int | None = None
+    weight: float | None = None
+    pattern: Any = None  # n x n matrix (list of rows); shape checked by validate_config
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class DataConf:
+    """Schema of the ``data`` group (see :class:`ddism_lab.data.CollectionSettings`)."""
+
+    T: int = 10
+    tau: float = 0.01
+    excitation: str = "uniform"
+    amplitude: float = 100.0
+    x0_amplitude: float = 3.0
+    internal_input: str = "random"
+    internal_amplitude: float = 1.0
+    derivative: str = "exact"
+    substeps: int = 4
+    prbs_hold: int = 1
+
+
+@dataclass
+class DesignConf:
+    """Schema of the ``design`` group (Theorem 2 SDP and Algorithm 1)."""
+
+    kappa: float = 1.0
+    mu: float = 1.0
+    formulation: str = "eliminated"
+    objective: str = "max_alpha1"
+    lmi_margin: float = 1e-6
+    cond_cap: float = 100.0
+    rank_tol: float = 1e-13
+    residual_tol: float = 1e-6
+    eq_tol: float = 1e-8
+    b_tol: float = 1e-6
+    max_iter: int = 200
+    max_rounds: int = 3
+    T_growth: float = 2.0
+    interface: str = "direct"
+    tune_kappa: bool = False
+    tune_samples: int = 8
+
+
+@dataclass
+class ISMConf:
+    """Schema of the ``ism`` group (Lemmas 1 and 3)."""
+
+    c_rule: str = "fixed"
+    C: Any = None  # m x n matrix (list of rows); shape checked by validate_config
+    theta_margin: float = 0.005
+    boundary_layer: float = 0.0
+
+
+@dataclass
+class ParallelConf:
+    """Schema of the ``parallel`` group."""
+
+    backend: str = "loky"
+    n_jobs: int = 2
+    shard_size: int | None = None
+    address: str | None = None
+    progress: bool = True
+
+
+@dataclass
+class PathsConf:
+    """Schema of the ``paths`` group."""
+
+    root_dir: str = "."
+    output_dir: str = "outputs"
+
+
+@dataclass
+class RootConf:
+    """Schema of the whole composed config.
+
+    ``plant``, ``dictionary``, ``sim`` and ``logger`` are open (their keys depend on the chosen
+    option and are checked by their own builders); ``resume=true`` makes a relaunched sweep
+    skip jobs whose artefacts are complete.
+    """
+
+    seed: int = 0
+    experiment_name: str = "custom"
+    resume: bool = False
+    paper: dict[str, Any] = field(default_factory=dict)
+    plant: Any = None
+    dictionary: Any = None
+    topology: TopologyConf = field(default_factory=TopologyConf)
+    data: DataConf = field(default_factory=DataConf)
+    design: DesignConf = field(default_factory=DesignConf)
+    ism: ISMConf = field(default_factory=ISMConf)
+    sim: Any = None
+    logger: Any = None
+    parallel: ParallelConf = field(default_factory=ParallelConf)
+    paths: PathsConf = field(default_factory=PathsConf)
+
+
+def register_configs() -> None:
+    """Register :class:`RootConf` as ``schema/ddism`` (package ``_global_``) in the ConfigStore.
+
+    Idempotent; called when this module is imported. ``conf/config.yaml`` lists
+    ``optional schema@_global_: ddism`` first, so composing without this module imported still
+    works (without the type checks at composition; :func:`validate_config` still runs).
+    """
+    try:
+        from hydra.core.config_store import ConfigStore
+    except ImportError:  # pragma: no cover - hydra is a dependency
+        return
+    ConfigStore.instance().store(group="schema", name="ddism", node=RootConf, package="_global_")
+
+
+register_configs()
+
+
+# ---------------------------------------------------------------------------------- settings
 @dataclass(frozen=True)
 class ParallelSettings:
     """How shards are executed (the ``parallel`` config group)."""
@@ -56,10 +224,19 @@ class RunSettings:
     logger: dict = field(default_factory=dict)
     experiment: str = "custom"
     paper: dict = field(default_factory=dict)
+    resume: bool = False
+    n_features: int = 0
 
 
 def to_plain(cfg: Any) -> Any:
-    """DictConfig/ListConfig -> plain dict/list (resolved); plain data passes through."""
+    """DictConfig/ListConfig -> plain dict/list (resolved); plain data passes through.
+
+    Examples
+    --------
+    >>> from omegaconf import OmegaConf
+    >>> to_plain(OmegaConf.create({"a": 1, "b": "${a}"}))
+    {'a': 1, 'b': 1}
+    """
     try:
         from omegaconf import DictConfig, ListConfig, OmegaConf
 
@@ -80,7 +257,7 @@ def _num(
     minimum: float | None = None,
     default: Any = None,
 ) -> Any:
-    if key not in section:
+    if key not in section or section[key] is None or section[key] == "???":
         if default is not None:
             return default
         raise ConfigError(f"{where}.{key} is missing")
@@ -107,6 +284,102 @@ def _section(cfg: Mapping, key: str) -> dict:
     return dict(sec)
 
 
+def _check_topology(topo: dict, n_states: int) -> None:
+    """Name, size, weight, pattern shape and parameters of the ``topology`` group."""
+    from ddism_lab.topology import TOPOLOGIES, TopologyError, build_topology
+
+    if "name" not in topo or topo["name"] is None:
+        raise ConfigError("topology.name is missing; choose a topology, e.g. topology=ring")
+    name = topo["name"]
+    key = str(name).strip().lower().replace("-", "_").replace(" ", "_")
+    if key not in TOPOLOGIES:
+        raise ConfigError(
+            f"topology.name={name!r} is not a known topology; known: {', '.join(TOPOLOGIES)}"
+        )
+    _num(topo, "n_subsystems", "topology", integer=True, minimum=1)
+    if key != "edge_list" or topo.get("weight") is not None:
+        _num(topo, "weight", "topology")
+    pattern = topo.get("pattern")
+    if pattern is not None:
+        try:
+            p = np.asarray(pattern, dtype=float)
+        except (TypeError, ValueError):
+            raise ConfigError(
+                f"topology.pattern must be an n x n matrix, got {pattern!r}"
+            ) from None
+        if p.shape != (n_states, n_states):
+            raise ConfigError(
+                f"topology.pattern has shape {p.shape}; it must be (n, n) = "
+                f"({n_states}, {n_states}) for plant.f with {n_states} states"
+            )
+    params = topo.get("params") or {}
+    if not isinstance(params, Mapping):
+        raise ConfigError(f"topology.params must be a mapping, got {params!r}")
+    missing = sorted(k for k, v in params.items() if v == "???")
+    if missing:
+        raise ConfigError(
+            f"topology.params.{missing[0]} is missing for topology {key!r}; set it, e.g. "
+            f"topology.params.{missing[0]}=..."
+        )
+    try:
+        n = topo.get("n_subsystems")
+        w = topo.get("weight")
+        build_topology(
+            key, None if n is None else int(n), None if w is None else float(w), **dict(params)
+        )
+    except TopologyError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def _check_sim(sim: dict) -> None:
+    """``sim.dt <= sim.control_period`` (both > 0) when the simulator is enabled."""
+    if not sim or not sim.get("enabled", False):
+        return
+    dt = _num(sim, "dt", "sim", positive=True) if sim.get("dt") is not None else None
+    period = sim.get("control_period")
+    if period is not None:
+        period = _num(sim, "control_period", "sim", positive=True)
+    if dt is not None and period is not None and dt > period:
+        raise ConfigError(
+            f"sim.dt={dt:g} must be <= sim.control_period={period:g} (the integrator cannot "
+            "step over a control update); lower sim.dt or raise sim.control_period"
+        )
+    try:  # the simulator's own checks of the whole group, when it is importable
+        from ddism_lab.simulate import SimConfigError, SimSettings
+    except ImportError:  # pragma: no cover - the simulator is optional here
+        return
+    try:
+        SimSettings.from_config(sim)
+    except SimConfigError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def _check_rank_condition(T: int, z: int, dictionary: dict, design: DesignSettings) -> None:
+    """Lemma 1 needs ``T > z_i`` for the data matrices to have full row rank.
+
+    Algorithm 1 re-collects with ``ceil(T * T_growth**r)`` samples in round ``r``, so a short
+    ``T`` is an error only when even the last round cannot exceed ``z_i``; otherwise a warning.
+    """
+    if T > z:
+        return
+    rounds = max(1, design.max_rounds)
+    T_last = int(math.ceil(T * design.T_growth ** (rounds - 1)))
+    what = f"data.T={T} must exceed z_i={z}, the size of the dictionary ({dictionary.get('kind')})"
+    if T_last <= z:
+        raise ConfigError(
+            f"{what}, so that the data matrices of Lemma 1 can have full row rank; use "
+            f"data.T >= {z + 1} (Algorithm 1's last round, design.max_rounds={rounds}, would "
+            f"only reach T={T_last})"
+        )
+    log.warning(
+        "%s: round 0 cannot have full row rank; Algorithm 1 will collect again with longer "
+        "trajectories (up to T=%d in design.max_rounds=%d rounds)",
+        what,
+        T_last,
+        rounds,
+    )
+
+
 def validate_config(cfg: Any) -> RunSettings:
     """Check the composed config and build the settings objects.
 
@@ -124,10 +397,17 @@ def validate_config(cfg: Any) -> RunSettings:
     ConfigError
         Naming the key, the bad value and the fix.
     """
+    from ddism_lab.dictionary import Dictionary, DictionaryError
+    from ddism_lab.expressions import ExpressionError
+    from ddism_lab.plant import PlantError, PlantSpec
+
     cfg = to_plain(cfg)
     if not isinstance(cfg, Mapping):
         raise ConfigError(f"the config must be a mapping, got {type(cfg).__name__}")
     seed = _num(cfg, "seed", "<root>", integer=True, minimum=0, default=0)
+    resume = cfg.get("resume", False)
+    if not isinstance(resume, bool):
+        raise ConfigError(f"resume must be true or false, got {resume!r}")
     data = _section(cfg, "data")
     design = _section(cfg, "design")
     ism = _section(cfg, "ism")
@@ -136,10 +416,14 @@ def validate_config(cfg: Any) -> RunSettings:
     for name, sec in (("plant", cfg.get("plant")), ("dictionary", cfg.get("dictionary"))):
         if not isinstance(sec, Mapping):
             raise ConfigError(f"{name} must be a config group (e.g. {name}=paper_...), got {sec!r}")
-    if "name" not in topo:
-        raise ConfigError("topology.name is missing; choose a topology, e.g. topology=ring")
-    _num(topo, "n_subsystems", "topology", integer=True, minimum=1)
-    _num(topo, "weight", "topology")
+    try:
+        plant = PlantSpec.from_config(cfg["plant"], key="plant")
+        dcfg = dict(cfg["dictionary"])
+        dcfg.setdefault("n_states", plant.n_states)
+        n_features = Dictionary.from_config(dcfg, key="dictionary").n_features
+    except (PlantError, DictionaryError, ExpressionError) as exc:
+        raise ConfigError(str(exc)) from None
+    _check_topology(topo, plant.n_states)
     try:
         data_s = CollectionSettings(
             T=_num(data, "T", "data", integer=True, minimum=2),
@@ -150,9 +434,12 @@ def validate_config(cfg: Any) -> RunSettings:
             internal_input=str(data.get("internal_input", "random")),
             internal_amplitude=_num(data, "internal_amplitude", "data", minimum=0, default=1.0),
             derivative=str(data.get("derivative", "exact")),
-            substeps=_num(data, "substeps", "data", integer=True, minimum=1, default=10),
+            substeps=_num(data, "substeps", "data", integer=True, minimum=1, default=4),
             prbs_hold=_num(data, "prbs_hold", "data", integer=True, minimum=1, default=1),
         )
+        for key, known in (("formulation", FORMULATIONS), ("objective", OBJECTIVES)):
+            if key in design and design[key] not in known:
+                raise ConfigError(f"design.{key}={design[key]!r}; choose one of {known}")
         iss = ISSSettings(
             formulation=str(design.get("formulation", "eliminated")),
             objective=str(design.get("objective", "max_alpha1")),
@@ -164,23 +451,39 @@ def validate_config(cfg: Any) -> RunSettings:
             interface=str(design.get("interface", "cvxpy")),
         )
         C = ism.get("C")
+        ism_kw: dict[str, Any] = {}
+        if "C" in ism:  # absent: ISMSettings' default (the paper's [1 1])
+            ism_kw["C"] = None if C is None else tuple(tuple(float(v) for v in row) for row in C)
         ism_s = ISMSettings(
             c_rule=str(ism.get("c_rule", "fixed")),
-            C=None if C is None else tuple(tuple(float(v) for v in row) for row in C),
             theta_margin=_num(ism, "theta_margin", "ism", positive=True, default=0.005),
             boundary_layer=_num(ism, "boundary_layer", "ism", minimum=0, default=0.0),
+            **ism_kw,
         )
+    except ConfigError:
+        raise
     except (DataError, ISSSettingsError, ISMSettingsError) as exc:
         raise ConfigError(str(exc)) from None
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"bad value in the config: {exc}") from None
+    if ism_s.c_rule == "fixed" and ism_s.C is not None:
+        shape = (len(ism_s.C), *{len(row) for row in ism_s.C})
+        if shape != (plant.n_inputs, plant.n_states):
+            raise ConfigError(
+                f"ism.C has shape {shape}; it must be (m, n) = ({plant.n_inputs}, "
+                f"{plant.n_states}) for plant.B"
+            )
     design_s = DesignSettings(
         iss=iss,
         ism=ism_s,
-        verify=VerifySettings(eq_tol=_num(design, "eq_tol", "design", positive=True, default=1e-6)),
+        verify=VerifySettings(
+            eq_tol=_num(design, "eq_tol", "design", positive=True, default=1e-8),
+            b_tol=_num(design, "b_tol", "design", positive=True, default=1e-6),
+        ),
         max_rounds=_num(design, "max_rounds", "design", integer=True, minimum=1, default=3),
         T_growth=_num(design, "T_growth", "design", minimum=1.0, default=2.0),
     )
+    _check_rank_condition(data_s.T, n_features, dict(cfg["dictionary"]), design_s)
     kappa = _num(design, "kappa", "design", positive=True)
     mu = _num(design, "mu", "design", positive=True)
     backend = str(par.get("backend", "loky"))
@@ -198,6 +501,8 @@ def validate_config(cfg: Any) -> RunSettings:
     )
     if par_s.n_jobs == 0:
         raise ConfigError("parallel.n_jobs must be a positive integer or -1 (all cores), got 0")
+    sim = _section(cfg, "sim")
+    _check_sim(sim)
     return RunSettings(
         seed=seed,
         plant=dict(cfg["plant"]),
@@ -208,8 +513,32 @@ def validate_config(cfg: Any) -> RunSettings:
         kappa=kappa,
         mu=mu,
         parallel=par_s,
-        sim=_section(cfg, "sim"),
+        sim=sim,
         logger=_section(cfg, "logger"),
         experiment=str(cfg.get("experiment_name", "custom")),
         paper=_section(cfg, "paper"),
+        resume=resume,
+        n_features=n_features,
     )
+
+
+def _config_errors() -> tuple[type[Exception], ...]:
+    from ddism_lab.dictionary import DictionaryError
+    from ddism_lab.expressions import ExpressionError
+    from ddism_lab.plant import PlantError
+    from ddism_lab.topology import TopologyError
+
+    return (
+        ConfigError,
+        DataError,
+        ISSSettingsError,
+        ISMSettingsError,
+        TopologyError,
+        DictionaryError,
+        PlantError,
+        ExpressionError,
+    )
+
+
+#: Exceptions whose message names a config key (reported as config errors, not tracebacks).
+CONFIG_ERRORS: tuple[type[Exception], ...] = _config_errors()
