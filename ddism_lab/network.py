@@ -100,8 +100,13 @@ def build_network(plant_cfg: Mapping, dict_cfg: Mapping, topo_cfg: Mapping) -> N
     dcfg.setdefault("n_states", plant.n_states)
     dictionary = Dictionary.from_config(dcfg, key="dictionary")
     params = dict(topo_cfg.get("params") or {})
+    n_sub = topo_cfg.get("n_subsystems")
+    weight = topo_cfg.get("weight")
     net = build_topology(
-        str(topo_cfg["name"]), int(topo_cfg["n_subsystems"]), float(topo_cfg["weight"]), **params
+        str(topo_cfg["name"]),
+        None if n_sub is None else int(n_sub),
+        None if weight is None else float(weight),
+        **params,
     )
     pattern = topo_cfg.get("pattern")
     if pattern is None:

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import pytest
 
+import ddism_lab.config  # noqa: F401 - registers the structured-config schemas (type checks)
+
 REPO = Path(__file__).resolve().parent.parent
 CONF = str(REPO / "conf")
 PAPER_EXPERIMENTS = (

@@ -352,6 +352,7 @@ def check_data_batch(
         ("res_data_bar", Deltabar, Ebar),
     ):
         _, _, Vt = np.linalg.svd(safe(M), full_matrices=False)
+        rhs = safe(rhs)
         proj = (rhs @ np.swapaxes(Vt, 1, 2)) @ Vt
         diag[key] = np.where(finite, _row_rel(rhs - proj, rhs), np.nan)
     worst = np.fmax(diag["res_data"], diag["res_data_bar"])
