@@ -100,6 +100,9 @@ class DataConf:
     derivative: str = "exact"
     substeps: int = 4
     prbs_hold: int = 1
+    noise_std: float = 0.0
+    savgol_window: int = 7
+    savgol_order: int = 3
 
 
 @dataclass
@@ -436,6 +439,9 @@ def validate_config(cfg: Any) -> RunSettings:
             derivative=str(data.get("derivative", "exact")),
             substeps=_num(data, "substeps", "data", integer=True, minimum=1, default=4),
             prbs_hold=_num(data, "prbs_hold", "data", integer=True, minimum=1, default=1),
+            noise_std=_num(data, "noise_std", "data", minimum=0, default=0.0),
+            savgol_window=_num(data, "savgol_window", "data", integer=True, minimum=3, default=7),
+            savgol_order=_num(data, "savgol_order", "data", integer=True, minimum=1, default=3),
         )
         for key, known in (("formulation", FORMULATIONS), ("objective", OBJECTIVES)):
             if key in design and design[key] not in known:

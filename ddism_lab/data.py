@@ -31,7 +31,7 @@ __all__ = [
 ]
 
 EXCITATIONS = ("uniform", "prbs", "multisine")
-DERIVATIVES = ("exact", "forward")
+DERIVATIVES = ("exact", "forward", "central", "savgol")
 INTERNAL_INPUTS = ("zero", "random")
 
 
@@ -59,12 +59,21 @@ class CollectionSettings:
         Internal input injected during collection.
     internal_amplitude : float
         Amplitude of the random internal input.
-    derivative : {"exact", "forward"}
-        Exact derivative samples or forward differences (Remark 2).
+    derivative : {"exact", "forward", "central", "savgol"}
+        Exact derivative samples (the paper's noise-free case) or estimates from the sampled
+        states (Remark 2): forward differences (consistent with the zero-order-held input over
+        each interval), central differences, or a Savitzky-Golay smoothing differentiator.
+        Central and Savitzky-Golay estimates straddle the input's switching instants, so with a
+        held input they carry an O(1) bias at each switch; they pay off with noisy states.
     substeps : int
         RK4 steps per sampling interval.
     prbs_hold : int
         Samples a PRBS level is held.
+    noise_std : float
+        Standard deviation of additive Gaussian measurement noise on the sampled states (and on
+        the derivative samples when ``derivative="exact"``); 0 is the paper's noise-free case.
+    savgol_window, savgol_order : int
+        Window length (odd) and polynomial order of the Savitzky-Golay differentiator.
     """
 
     T: int = 10
@@ -77,6 +86,9 @@ class CollectionSettings:
     derivative: str = "exact"
     substeps: int = 4
     prbs_hold: int = 1
+    noise_std: float = 0.0
+    savgol_window: int = 7
+    savgol_order: int = 3
 
     def __post_init__(self) -> None:
         if not isinstance(self.T, int | np.integer) or self.T < 2:
@@ -99,6 +111,28 @@ class CollectionSettings:
             raise DataError(f"data.substeps must be an integer >= 1, got {self.substeps!r}")
         if self.prbs_hold < 1:
             raise DataError(f"data.prbs_hold must be >= 1, got {self.prbs_hold!r}")
+        if not (np.isfinite(self.noise_std) and self.noise_std >= 0):
+            raise DataError(f"data.noise_std must be a finite number >= 0, got {self.noise_std!r}")
+        if self.savgol_window < 3 or self.savgol_window % 2 == 0:
+            raise DataError(
+                f"data.savgol_window must be an odd integer >= 3, got {self.savgol_window!r}"
+            )
+        if not 1 <= self.savgol_order < self.savgol_window:
+            raise DataError(
+                f"data.savgol_order must be in [1, savgol_window), got {self.savgol_order!r}"
+            )
+
+    @property
+    def margins(self) -> tuple[int, int]:
+        """Extra samples needed before and after the ``T`` used ones by the estimator."""
+        if self.derivative == "forward":
+            return 0, 1
+        if self.derivative == "central":
+            return 1, 1
+        if self.derivative == "savgol":
+            h = (self.savgol_window - 1) // 2
+            return h, h
+        return 0, 0
 
 
 @dataclass
@@ -244,18 +278,54 @@ def _rk4_hold(plant: Plant, x: np.ndarray, u: np.ndarray, dw: np.ndarray, h: flo
 
 
 def _simulate(plant: Plant, x0: np.ndarray, U: np.ndarray, DW: np.ndarray, s: CollectionSettings):
-    """Sampled trajectory for a batch: x0 (S, n), U (S, m, K), DW (S, n, K) -> X (S, n, K+1)."""
+    """Sampled trajectory for a batch: x0 (S, n), U (S, m, K), DW (S, n, K) -> X (S, n, K)."""
     S, n = x0.shape
     K = U.shape[2]
-    X = np.empty((S, n, K + 1))
+    X = np.empty((S, n, K))
     X[:, :, 0] = x0
     x = x0
     h = s.tau / s.substeps
     with np.errstate(all="ignore"):
-        for k in range(K):
+        for k in range(K - 1):
             x = _rk4_hold(plant, x, U[:, :, k], DW[:, :, k], h, s.substeps)
             X[:, :, k + 1] = x
     return X
+
+
+def _rhs(plant: Plant, X: np.ndarray, U: np.ndarray, DW: np.ndarray) -> np.ndarray:
+    """Exact ``f(x) + B u + D w`` at the samples; arrays (S, ., K)."""
+    sw = lambda a: np.moveaxis(a, 1, 2)  # noqa: E731
+    return sw(plant.nominal_rhs(sw(X), sw(U), sw(DW)))
+
+
+def estimate_derivative(X: np.ndarray, settings: CollectionSettings) -> np.ndarray:
+    """Derivative estimate along the last axis (Remark 2); same shape, edges invalid.
+
+    ``forward``: ``(x_{k+1} - x_k) / tau``; ``central``: ``(x_{k+1} - x_{k-1}) / (2 tau)``;
+    ``savgol``: Savitzky-Golay differentiator (least-squares polynomial of ``savgol_order``
+    over ``savgol_window`` samples).
+    """
+    tau = settings.tau
+    out = np.full_like(X, np.nan)
+    if settings.derivative == "forward":
+        out[..., :-1] = np.diff(X, axis=-1) / tau
+    elif settings.derivative == "central":
+        out[..., 1:-1] = (X[..., 2:] - X[..., :-2]) / (2 * tau)
+    elif settings.derivative == "savgol":
+        from scipy.signal import savgol_filter
+
+        out = savgol_filter(
+            X,
+            settings.savgol_window,
+            settings.savgol_order,
+            deriv=1,
+            delta=tau,
+            axis=-1,
+            mode="interp",
+        )
+    else:
+        raise DataError(f"no estimator for data.derivative={settings.derivative!r}")
+    return out
 
 
 def collect_trajectories(
@@ -300,11 +370,18 @@ def collect_trajectories(
         raise DataError(f"D has shape {D.shape}, expected (S, n, p) = ({S}, {n}, p)")
     p = D.shape[2]
     T = int(settings.T)
-    K = T + 1 if settings.derivative == "forward" else T
+    lead, tail = settings.margins
+    K = T + lead + tail
     x0 = np.empty((S, n))
     U = np.empty((S, m, K))
     W = np.zeros((S, p, K))
     Wbar = np.zeros((S, p, K))
+    noise = settings.noise_std > 0
+    if noise:
+        nX = np.empty((S, n, K))
+        nXbar = np.empty((S, n, K))
+        nD = np.empty((S, n, T))
+        nDbar = np.empty((S, n, T))
     for r, i in enumerate(index):
         rng = subsystem_rng(seed, int(i), round_)
         x0[r] = rng.uniform(-settings.x0_amplitude, settings.x0_amplitude, size=n)
@@ -313,38 +390,37 @@ def collect_trajectories(
             a = settings.internal_amplitude
             W[r] = rng.uniform(-a, a, size=(p, K))
             Wbar[r] = rng.uniform(-a, a, size=(p, K))
+        if noise:  # drawn last, so noise-free data are the same with or without this option
+            nX[r], nXbar[r] = rng.standard_normal((2, n, K))
+            nD[r], nDbar[r] = rng.standard_normal((2, n, T))
     DW = np.einsum("snp,spt->snt", D, W)
     DWbar = np.einsum("snp,spt->snt", D, Wbar)
     Xfull = _simulate(plant, x0, U, DW, settings)
     Xbarfull = _simulate(plant, x0, np.zeros_like(U), DWbar, settings)
-    X, Xbar = Xfull[:, :, :T], Xbarfull[:, :, :T]
+    win = slice(lead, lead + T)
     if settings.derivative == "exact":
         with np.errstate(all="ignore"):
-            Xdot = np.moveaxis(
-                plant.nominal_rhs(
-                    np.moveaxis(X, 1, 2), np.moveaxis(U, 1, 2), np.moveaxis(DW, 1, 2)
-                ),
-                2,
-                1,
-            )
-            Xdotbar = np.moveaxis(
-                plant.nominal_rhs(
-                    np.moveaxis(Xbar, 1, 2), np.zeros((S, T, m)), np.moveaxis(DWbar, 1, 2)
-                ),
-                2,
-                1,
-            )
-    else:
-        Xdot = np.diff(Xfull, axis=2) / settings.tau
-        Xdotbar = np.diff(Xbarfull, axis=2) / settings.tau
+            Xdot = _rhs(plant, Xfull[:, :, win], U[:, :, win], DW[:, :, win])
+            Xdotbar = _rhs(plant, Xbarfull[:, :, win], np.zeros((S, m, T)), DWbar[:, :, win])
+        if noise:
+            Xdot = Xdot + settings.noise_std * nD
+            Xdotbar = Xdotbar + settings.noise_std * nDbar
+    if noise:  # measured states
+        Xfull = Xfull + settings.noise_std * nX
+        Xbarfull = Xbarfull + settings.noise_std * nXbar
+    if settings.derivative != "exact":
+        Xdot = estimate_derivative(Xfull, settings)[:, :, win]
+        Xdotbar = estimate_derivative(Xbarfull, settings)[:, :, win]
+    U, W, Wbar = U[:, :, win], W[:, :, win], Wbar[:, :, win]
+    X, Xbar = Xfull[:, :, win], Xbarfull[:, :, win]
     return Dataset(
-        U=U[:, :, :T],
+        U=U,
         X=X,
         Xdot=Xdot,
-        W=W[:, :, :T],
+        W=W,
         Xbar=Xbar,
         Xdotbar=Xdotbar,
-        Wbar=Wbar[:, :, :T],
+        Wbar=Wbar,
         D=D,
         D_norm=np.asarray(D_norm, dtype=float).reshape(S),
         gamma_bound=np.full(S, plant.spec.gamma_bound),

@@ -1,0 +1,95 @@
+"""Two-trajectory data collection: shapes, reproducibility, estimators, noise, bad settings."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ddism_lab.data import (
+    CollectionSettings,
+    DataError,
+    collect_trajectories,
+    estimate_derivative,
+    subsystem_rng,
+)
+from ddism_lab.plant import Plant, paper_plant_spec
+
+PATTERN = np.array([[0.0, 1.0], [1.0, 0.0]])
+
+
+def _collect(S=4, idx=None, **kw):
+    plant = Plant(paper_plant_spec())
+    idx = np.arange(S) if idx is None else np.asarray(idx)
+    D = np.tile(0.01 * PATTERN, (idx.size, 1, 1))
+    return collect_trajectories(
+        plant, CollectionSettings(**kw), idx, D, np.full(idx.size, 0.01), seed=5
+    )
+
+
+def test_shapes_same_x0_and_zero_input():
+    ds = _collect(T=12)
+    assert ds.X.shape == (4, 2, 12) and ds.U.shape == (4, 1, 12) and ds.W.shape == (4, 2, 12)
+    np.testing.assert_array_equal(ds.X[:, :, 0], ds.Xbar[:, :, 0])  # same initial state
+    assert np.abs(ds.U).max() <= 100.0 and np.abs(ds.U).max() > 10.0
+
+
+def test_exact_derivatives_are_the_true_vector_field():
+    ds = _collect()
+    plant = Plant(paper_plant_spec())
+    x = ds.X[1, :, 3]
+    expect = plant.f(x) + plant.B @ ds.U[1, :, 3] + ds.D[1] @ ds.W[1, :, 3]
+    np.testing.assert_allclose(ds.Xdot[1, :, 3], expect)
+
+
+def test_per_subsystem_data_do_not_depend_on_the_shard():
+    a = _collect(idx=[3, 7, 9])
+    b = _collect(idx=[7])
+    np.testing.assert_array_equal(a.X[1], b.X[0])
+    np.testing.assert_array_equal(a.U[1], b.U[0])
+    assert subsystem_rng(1, 2, 0).uniform() != subsystem_rng(1, 2, 1).uniform()
+
+
+@pytest.mark.parametrize("estimator", ["forward", "central", "savgol"])
+def test_derivative_estimators_track_the_exact_samples(estimator):
+    est = _collect(
+        T=20, excitation="multisine", amplitude=1.0, x0_amplitude=1.0, derivative=estimator
+    )
+    plant = Plant(paper_plant_spec())
+    X = np.moveaxis(est.X, 1, 2)
+    exact = plant.f(X) + np.moveaxis(est.U, 1, 2) @ plant.B.T + np.moveaxis(est.DW(), 1, 2)
+    rel = np.abs(np.moveaxis(est.Xdot, 1, 2) - exact).max() / np.abs(exact).max()
+    # forward differences match the held input over each interval: O(tau) error; the others
+    # straddle the input's switches
+    assert rel < (0.05 if estimator == "forward" else 0.5)
+
+
+def test_savgol_recovers_a_smooth_derivative():
+    s = CollectionSettings(derivative="savgol", tau=0.01)
+    t = np.arange(50) * 0.01
+    X = np.sin(3 * t)[None, None, :]
+    d = estimate_derivative(X, s)[0, 0, 5:-5]
+    np.testing.assert_allclose(d, 3 * np.cos(3 * t[5:-5]), atol=1e-4)
+
+
+def test_noise_is_added_and_noise_free_data_are_unchanged():
+    clean = _collect()
+    noisy = _collect(noise_std=1e-3)
+    diff = noisy.X - clean.X
+    assert 2e-4 < diff.std() < 5e-3
+    np.testing.assert_array_equal(noisy.U, clean.U)
+
+
+@pytest.mark.parametrize(
+    "kw, key",
+    [
+        ({"T": 1}, "data.T"),
+        ({"tau": 0}, "data.tau"),
+        ({"excitation": "chirp"}, "data.excitation"),
+        ({"derivative": "spline"}, "data.derivative"),
+        ({"noise_std": -1}, "data.noise_std"),
+        ({"savgol_window": 4}, "data.savgol_window"),
+    ],
+)
+def test_bad_settings(kw, key):
+    with pytest.raises(DataError, match=key):
+        CollectionSettings(**kw)
