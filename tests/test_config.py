@@ -119,7 +119,7 @@ def test_bad_types_fail_at_composition_naming_the_key(override, key):
         (["topology.n_subsystems=0"], r"topology\.n_subsystems must be >= 1"),
         (["topology.pattern=[[1,0,0]]"], r"topology\.pattern has shape \(1, 3\)"),
         (["data.excitation=chirp"], r"data\.excitation='chirp'; choose one of"),
-        (["data.derivative=central"], r"data\.derivative='central'; choose one of"),
+        (["data.derivative=spline"], r"data\.derivative='spline'; choose one of"),
         (["design.formulation=dual"], r"design\.formulation='dual'; choose one of"),
         (["design.objective=min_time"], r"design\.objective='min_time'; choose one of"),
         (["ism.C=[[1,1,1]]"], r"ism\.C has shape \(1, 3\)"),
