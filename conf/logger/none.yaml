@@ -1,1 +1,2 @@
 kind: none
+decimate: 1            # used by the simulator / recorders when another kind is chosen

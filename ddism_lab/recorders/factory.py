@@ -1,0 +1,788 @@
+"""Build the run's recorders from the ``logger`` config group, plus helpers the recorders share.
+
+``logger.kind`` selects what is written into the run directory::
+
+    none   nothing (the default)
+    rerun  run.rrd   (Rerun recording; optionally a live viewer)
+    mcap   run.mcap  (JSON messages for Foxglove / any MCAP tool)
+    all    both
+
+Options live in a sub-section per recorder (``logger.rerun.*``, ``logger.mcap.*``),
+``logger.decimate`` (also overridable per recorder) keeps only the samples whose integration step
+is a multiple of it, and ``logger.process: true`` runs the recorders in a child process
+(:class:`ProcessRecorder`): encoding and writing then overlap the simulation when a core is free
+(at the price of ~1 s of CPU to start the child) and the files are completed even if the run is
+killed. Unknown kinds and unknown or invalid options raise
+:class:`ValueError` before anything starts.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import pickle
+import queue
+import struct
+import subprocess
+import sys
+import threading
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ddism_lab.recorders.base import FanOut, SimChunk
+
+__all__ = [
+    "LOGGER_KINDS",
+    "RERUN_OPTIONS",
+    "MCAP_OPTIONS",
+    "make_recorder",
+    "validate_logger_config",
+    "ProcessRecorder",
+    "time_ns",
+    "design_columns",
+    "edge_arrays",
+    "summary_scalars",
+    "json_default",
+    "BinBuffer",
+]
+
+LOGGER_KINDS = ("none", "rerun", "mcap", "all")
+
+#: Options of ``logger.rerun`` with their defaults.
+RERUN_OPTIONS: dict[str, Any] = {
+    "save": True,  # write <out_dir>/run.rrd
+    "path": None,  # override the file name (relative to out_dir)
+    "spawn": False,  # start a local viewer and stream to it
+    "port": 9876,  # port of the spawned viewer
+    "connect": None,  # gRPC url of a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy
+    "flush_seconds": 5.0,  # send buffered samples at least every 5 simulated seconds ...
+    "flush_rows": 5000,  # ... or as soon as this many samples are buffered
+    "blueprint": True,  # send the default layout
+    "max_graph_nodes": 200,  # draw the topology with at most this many nodes
+    "max_graph_edges": 2000,  # ... and this many edges
+    "decimate": None,  # None -> logger.decimate
+}
+
+#: Options of ``logger.mcap`` with their defaults.
+MCAP_OPTIONS: dict[str, Any] = {
+    "path": None,  # override the file name (relative to out_dir)
+    "chunk_size": 1 << 20,  # uncompressed bytes per MCAP chunk (at most)
+    "chunk_seconds": 1.0,  # and at most one simulated second per chunk (crash loss bound)
+    "encoding": "json",  # json (JSON schema) | cdr (ros2msg float64 fields; ~5x cheaper)
+    "compression": "zstd",  # zstd | lz4 | none
+    "compression_level": 1,  # zstd level (1: fastest of the good ratios for JSON)
+    "threaded": True,  # encode + compress + write in a background thread
+    "queue_size": 2,  # batches waiting for the writer thread (memory / crash-loss bound)
+    "decimate": None,  # None -> logger.decimate
+}
+
+_TOP_KEYS = {"kind", "decimate", "process", "rerun", "mcap"}
+
+
+def _check_keys(section: str, given: Mapping, allowed: Mapping | set) -> None:
+    unknown = sorted(set(given) - set(allowed))
+    if unknown:
+        raise ValueError(
+            f"{section}: unknown option(s) {unknown}; valid options: {sorted(allowed)}"
+        )
+
+
+def _options(section: str, given: Any, defaults: dict[str, Any]) -> dict[str, Any]:
+    given = dict(given or {})
+    _check_keys(section, given, defaults)
+    return {**defaults, **given}
+
+
+def _plain(obj: Any) -> Any:
+    """OmegaConf containers -> plain dict/list; everything else unchanged."""
+    try:
+        from omegaconf import DictConfig, ListConfig, OmegaConf
+
+        if isinstance(obj, DictConfig | ListConfig):
+            return OmegaConf.to_container(obj, resolve=True)
+    except ImportError:  # pragma: no cover
+        pass
+    return obj
+
+
+def _decimate(value: Any, section: str) -> int:
+    d = int(value)
+    if d < 1 or d != value:
+        raise ValueError(f"{section} must be a positive integer, got {value!r}")
+    return d
+
+
+def _own(value: Any, default: int, section: str) -> int:
+    return default if value is None else _decimate(value, section)
+
+
+def validate_logger_config(logger_cfg: Mapping | None) -> dict[str, Any]:
+    """Check the ``logger`` group and fill in the defaults.
+
+    Returns
+    -------
+    dict
+        ``{"kind", "decimate", "process", "rerun": {...}, "mcap": {...}}`` with every option.
+
+    Raises
+    ------
+    ValueError
+        Naming the offending key (``logger.kind``, ``logger.mcap.chunksize``, ...).
+    """
+    cfg = dict(_plain(logger_cfg) or {})
+    _check_keys("logger", cfg, _TOP_KEYS)
+    kind = str(cfg.get("kind", "none")).lower()
+    if kind not in LOGGER_KINDS:
+        raise ValueError(
+            f"logger.kind must be one of {', '.join(LOGGER_KINDS)}; got {cfg.get('kind')!r}"
+        )
+    decimate = _decimate(1 if cfg.get("decimate") is None else cfg["decimate"], "logger.decimate")
+    rr = _options("logger.rerun", cfg.get("rerun"), RERUN_OPTIONS)
+    mc = _options("logger.mcap", cfg.get("mcap"), MCAP_OPTIONS)
+    rr["decimate"] = _own(rr["decimate"], decimate, "logger.rerun.decimate")
+    mc["decimate"] = _own(mc["decimate"], decimate, "logger.mcap.decimate")
+    if kind in ("rerun", "all") and not (rr["save"] or rr["spawn"] or rr["connect"]):
+        raise ValueError(
+            "logger.rerun: nothing to record to (save: false, spawn: false, connect: null)"
+        )
+    if str(mc["compression"]).lower() not in ("zstd", "lz4", "none", ""):
+        raise ValueError(
+            f"logger.mcap.compression must be one of zstd, lz4, none; got {mc['compression']!r}"
+        )
+    if mc["encoding"] not in ("json", "cdr"):
+        raise ValueError(f"logger.mcap.encoding must be one of json, cdr; got {mc['encoding']!r}")
+    process = cfg.get("process", False)
+    if not isinstance(process, bool):
+        raise ValueError(f"logger.process must be true or false, got {process!r}")
+    return {"kind": kind, "decimate": decimate, "process": process, "rerun": rr, "mcap": mc}
+
+
+def make_recorder(
+    logger_cfg: Mapping | None,
+    *,
+    out_dir: str | Path,
+    run_id: str,
+    config: Mapping | None = None,
+    version: str = "",
+) -> FanOut:
+    """Build the recorders selected by ``logger.kind``, wrapped in a :class:`FanOut`.
+
+    Parameters
+    ----------
+    logger_cfg : mapping or None
+        The ``logger`` config group: ``kind`` (none|rerun|mcap|all), optional ``decimate``,
+        ``process`` and the ``rerun`` / ``mcap`` option sections (see :data:`RERUN_OPTIONS`,
+        :data:`MCAP_OPTIONS`). ``None`` means ``kind: none``.
+    out_dir : path
+        The run directory (created if missing); files are ``run.rrd`` and ``run.mcap``.
+    run_id : str
+        The run's id: the Rerun recording id and an MCAP metadata field.
+    config : mapping, optional
+        The composed config, stored in the files (MCAP metadata, a Rerun text document).
+    version : str
+        The package version, stored alongside.
+
+    Returns
+    -------
+    FanOut
+        A context manager / recorder forwarding to every selected recorder (empty for
+        ``none``). With ``logger.process: true`` it holds one :class:`ProcessRecorder` that
+        runs the recorders in a child process.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``logger.kind`` or unknown / invalid options (checked here, before any
+        process starts or file is created).
+    """
+    spec = validate_logger_config(logger_cfg)
+    if spec["kind"] == "none":
+        return FanOut([])
+    plain_config = _plain(config) if config is not None else None
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if spec["process"]:
+        try:
+            return FanOut(
+                [
+                    ProcessRecorder(
+                        {**spec, "process": False},
+                        out_dir=out,
+                        run_id=run_id,
+                        config=plain_config,
+                        version=version,
+                    )
+                ]
+            )
+        except OSError as exc:  # pragma: no cover - no interpreter to start
+            import warnings
+
+            warnings.warn(
+                f"logger.process: cannot start the recorder process ({exc}); recording in-process",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+    return FanOut(_build(spec, out, run_id, plain_config, version))
+
+
+def _build(spec: dict, out: Path, run_id: str, config: Any, version: str) -> list:
+    """Construct the recorders of a validated spec in this process."""
+    rr_opts, mc_opts = spec["rerun"], spec["mcap"]
+    recorders: list = []
+    try:
+        if spec["kind"] in ("rerun", "all"):
+            from ddism_lab.recorders.rerun_recorder import RerunRecorder
+
+            path = out / (rr_opts["path"] or "run.rrd") if rr_opts["save"] else None
+            recorders.append(
+                RerunRecorder(
+                    run_id=run_id,
+                    path=path,
+                    spawn=bool(rr_opts["spawn"]),
+                    port=int(rr_opts["port"]),
+                    connect=rr_opts["connect"],
+                    flush_seconds=float(rr_opts["flush_seconds"]),
+                    flush_rows=int(rr_opts["flush_rows"]),
+                    blueprint=bool(rr_opts["blueprint"]),
+                    max_graph_nodes=int(rr_opts["max_graph_nodes"]),
+                    max_graph_edges=int(rr_opts["max_graph_edges"]),
+                    decimate=int(rr_opts["decimate"]),
+                    config=config,
+                    version=version,
+                )
+            )
+        if spec["kind"] in ("mcap", "all"):
+            from ddism_lab.recorders.mcap_recorder import McapRecorder
+
+            recorders.append(
+                McapRecorder(
+                    out / (mc_opts["path"] or "run.mcap"),
+                    run_id=run_id,
+                    chunk_size=int(mc_opts["chunk_size"]),
+                    chunk_seconds=float(mc_opts["chunk_seconds"]),
+                    encoding=str(mc_opts["encoding"]),
+                    compression=str(mc_opts["compression"]),
+                    compression_level=int(mc_opts["compression_level"]),
+                    threaded=bool(mc_opts["threaded"]),
+                    queue_size=int(mc_opts["queue_size"]),
+                    decimate=int(mc_opts["decimate"]),
+                    config=config,
+                    version=version,
+                )
+            )
+    except BaseException:
+        FanOut(recorders).close()  # do not leak a half-built set
+        raise
+    return recorders
+
+
+# ---------------------------------------------------------------------------------------------
+# Running the recorders in a child process.
+
+_CHILD_CODE = "from ddism_lab.recorders.factory import _child_main; _child_main()"
+
+
+def _frame(obj: Any) -> bytes:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    return struct.pack("<Q", len(data)) + data
+
+
+def _read_frame(stream: Any) -> Any:
+    """Read one length-prefixed pickle; None at end of stream (or a cut frame)."""
+    head = _read_exact(stream, 8)
+    if head is None:
+        return None
+    body = _read_exact(stream, struct.unpack("<Q", head)[0])
+    return None if body is None else pickle.loads(body)
+
+
+def _read_exact(stream: Any, n: int) -> bytes | None:
+    buf = bytearray()
+    while len(buf) < n:
+        part = stream.read(n - len(buf))
+        if not part:
+            return None
+        buf += part
+    return bytes(buf)
+
+
+class ProcessRecorder:
+    """Run the recorders of a validated ``logger`` spec in a child Python process.
+
+    The caller only pickles each chunk into a pipe (a copy: the caller's arrays may be reused
+    at once); encoding, compression and writing run in the child, on another core, so they
+    overlap the simulation instead of adding to it. The child is a plain
+    ``python -c "..."`` (no ``multiprocessing``: nothing of the caller's ``__main__`` is
+    re-imported, and it works from daemonic worker processes).
+
+    Crash safety: if this process dies (even ``SIGKILL``), the child reads end-of-file, closes
+    its recorders and so still writes complete ``run.mcap`` / ``run.rrd`` files with everything
+    received. Errors in the child are raised here (``RuntimeError`` with the child's traceback)
+    at the next call or at :meth:`close`.
+
+    Parameters
+    ----------
+    spec : dict
+        Output of :func:`validate_logger_config` (with ``process: False``).
+    out_dir : path
+    run_id : str
+    config : mapping, optional
+    version : str
+    """
+
+    def __init__(
+        self, spec: dict, *, out_dir: Path, run_id: str, config: Any = None, version: str = ""
+    ) -> None:
+        env = dict(os.environ)
+        paths = [p for p in sys.path if p]
+        if env.get("PYTHONPATH"):
+            paths.append(env["PYTHONPATH"])
+        env["PYTHONPATH"] = os.pathsep.join(paths)
+        self._proc = subprocess.Popen(  # noqa: S603 - fixed code, this interpreter
+            [sys.executable, "-c", _CHILD_CODE],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            env=env,
+            close_fds=True,
+        )
+        self._closed = False
+        self._error: str | None = None
+        self._pipe_error: BaseException | None = None
+        # Frames are pickled by the caller (a copy) and written by a pump thread, so the caller
+        # never waits for the child (e.g. while it starts: importing rerun takes ~1 s).
+        self._outbox: queue.Queue = queue.Queue(maxsize=256)
+        self._pump = threading.Thread(target=self._run_pump, name="recorder-pump", daemon=True)
+        self._pump.start()
+        self._send(("init", spec, str(out_dir), run_id, config, version))
+
+    # -- plumbing
+    def _run_pump(self) -> None:
+        assert self._proc.stdin is not None
+        while True:
+            frame = self._outbox.get()
+            if frame is None:
+                break
+            if self._pipe_error is not None:
+                continue
+            try:
+                self._proc.stdin.write(frame)
+                self._proc.stdin.flush()
+            except (BrokenPipeError, OSError) as exc:
+                self._pipe_error = exc
+        try:
+            self._proc.stdin.close()
+        except (BrokenPipeError, OSError):
+            pass
+
+    def _send(self, msg: tuple) -> None:
+        self._poll()
+        if self._pipe_error is not None:
+            self._proc.wait()
+            self._raise_child_error()
+            raise RuntimeError(
+                f"recorder process exited (code {self._proc.returncode}); see its stderr"
+            ) from self._pipe_error
+        self._outbox.put(_frame(msg))
+
+    def _poll(self) -> None:
+        """Pick up an error report of the child without blocking (POSIX pipes)."""
+        if os.name != "posix" or self._proc.stdout is None:
+            return
+        import select
+
+        while select.select([self._proc.stdout], [], [], 0)[0]:
+            msg = _read_frame(self._proc.stdout)
+            if msg is None:
+                break
+            self._note(msg)
+            if msg[0] != "error":
+                break
+        self._raise_child_error()
+
+    def _note(self, msg: tuple) -> None:
+        if msg[0] in ("error", "closed", "synced") and msg[1] and self._error is None:
+            self._error = msg[1]
+
+    def _raise_child_error(self) -> None:
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise RuntimeError(f"recorder process failed:\n{err}")
+
+    def _wait_for(self, kind: str) -> None:
+        assert self._proc.stdout is not None
+        while True:
+            msg = _read_frame(self._proc.stdout)
+            if msg is None:
+                return
+            self._note(msg)
+            if msg[0] == kind:
+                return
+
+    # -- Recorder protocol
+    def log_design(self, table: Any, network_summary: Any) -> None:
+        """Forward the design (pickled) to the child."""
+        self._check_open()
+        self._send(("log_design", table, network_summary))
+
+    def log_chunk(self, chunk: SimChunk) -> None:
+        """Forward a chunk (pickled, i.e. copied) to the child."""
+        self._check_open()
+        self._send(("log_chunk", chunk))
+
+    def flush(self) -> None:
+        """Wait until the child has processed everything sent so far."""
+        self._check_open()
+        self._send(("sync",))
+        self._wait_for("synced")
+        self._raise_child_error()
+
+    def close(self) -> None:
+        """Ask the child to close its recorders, wait for it; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._outbox.put(_frame(("close",)))
+            self._outbox.put(None)  # the pump closes stdin after the last frame
+            self._wait_for("closed")
+            self._pump.join()
+        finally:
+            code = self._proc.wait()
+            if self._proc.stdout is not None:
+                self._proc.stdout.close()
+        self._raise_child_error()
+        if code != 0:
+            raise RuntimeError(f"recorder process exited with code {code}; see its stderr")
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("ProcessRecorder is closed")
+
+
+def _child_main() -> None:
+    """Entry point of the recorder process: read framed pickles on stdin, reply on stdout."""
+    import queue
+    import threading
+    import traceback
+
+    inp, out = sys.stdin.buffer, sys.stdout.buffer
+    sys.stdout = sys.stderr  # the real stdout is the reply channel
+    inbox: queue.Queue = queue.Queue(maxsize=8)
+
+    def reader() -> None:
+        try:
+            while True:
+                msg = _read_frame(inp)
+                if msg is None:
+                    break
+                inbox.put(msg)
+        finally:
+            inbox.put(None)  # end of stream: the caller closed the pipe or died
+
+    def reply(msg: tuple) -> None:
+        try:
+            out.write(_frame(msg))
+            out.flush()
+        except (BrokenPipeError, OSError):
+            pass  # the caller is gone; keep writing the files
+
+    threading.Thread(target=reader, name="recorder-inbox", daemon=True).start()
+    rec: FanOut | None = None
+    error: str | None = None
+    while True:
+        msg = inbox.get()
+        if msg is None or msg[0] == "close":
+            close_error = None
+            if rec is not None:
+                try:
+                    rec.close()
+                except BaseException:  # noqa: BLE001 - reported to the caller
+                    close_error = traceback.format_exc()
+            reply(("closed", close_error))  # an earlier error was already reported
+            return
+        op = msg[0]
+        if op == "sync":
+            reply(("synced", None))
+            continue
+        if error is not None:
+            continue  # failed: drain until close
+        try:
+            if op == "init":
+                _, spec, out_dir, run_id, config, version = msg
+                rec = FanOut(_build(spec, Path(out_dir), run_id, config, version))
+            elif op == "log_design" and rec is not None:
+                rec.log_design(msg[1], msg[2])
+            elif op == "log_chunk" and rec is not None:
+                rec.log_chunk(msg[1])
+        except BaseException:  # noqa: BLE001 - reported to the caller
+            error = traceback.format_exc()
+            reply(("error", error))
+
+
+# ---------------------------------------------------------------------------------------------
+# Helpers shared by the recorders (input normalisation; no recorder-specific code).
+
+
+def time_ns(t: np.ndarray) -> np.ndarray:
+    """Simulation times in seconds -> int64 nanoseconds (rounded, the files' time base)."""
+    return np.rint(np.asarray(t, dtype=np.float64) * 1e9).astype(np.int64)
+
+
+def design_columns(table: Any) -> dict[str, np.ndarray]:
+    """The 1-D columns of a design table (pyarrow Table, pandas DataFrame or dict) as arrays.
+
+    List-valued columns (``K``, ``P``, ...) are skipped; ``i`` defaults to ``0..rows-1``.
+
+    Parameters
+    ----------
+    table : pyarrow.Table, pandas.DataFrame or mapping of str -> array-like
+
+    Returns
+    -------
+    dict of str -> ndarray
+    """
+    cols: dict[str, np.ndarray] = {}
+    if table is None:
+        return cols
+    try:
+        import pyarrow as pa
+
+        if isinstance(table, pa.RecordBatch):
+            table = pa.Table.from_batches([table])
+        if isinstance(table, pa.Table):
+            for name in table.column_names:
+                col = table.column(name)
+                if pa.types.is_nested(col.type) or pa.types.is_fixed_size_list(col.type):
+                    continue
+                cols[name] = col.to_numpy(zero_copy_only=False)
+            return _with_index(cols, table.num_rows)
+    except ImportError:  # pragma: no cover
+        pass
+    if hasattr(table, "columns") and hasattr(table, "to_numpy"):  # pandas
+        for name in table.columns:
+            arr = table[name].to_numpy()
+            if arr.dtype == object and len(arr) and isinstance(arr[0], list | tuple | np.ndarray):
+                continue  # list-valued (K, P, ...)
+            cols[str(name)] = arr
+        return _with_index(cols, len(table))
+    n = 0
+    for name, v in dict(table).items():
+        arr = np.asarray(v)
+        if arr.ndim == 1:
+            cols[str(name)] = arr
+            n = len(arr)
+    return _with_index(cols, n)
+
+
+def _with_index(cols: dict[str, np.ndarray], n: int) -> dict[str, np.ndarray]:
+    if "i" not in cols:
+        cols["i"] = np.arange(n, dtype=np.int64)
+    return cols
+
+
+def edge_arrays(summary: Mapping | None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """``network_summary["edges"]`` as (receiver, sender, weight) int/int/float arrays, or None.
+
+    Accepts a (receiver, sender, weight) tuple of arrays, an (E, 3) array or an (E, 2) array
+    (unit weights).
+    """
+    if not summary:
+        return None
+    edges = summary.get("edges")
+    if edges is None:
+        return None
+    if isinstance(edges, tuple | list) and len(edges) in (2, 3) and np.ndim(edges[0]) == 1:
+        rec = np.asarray(edges[0], dtype=np.int64)
+        snd = np.asarray(edges[1], dtype=np.int64)
+        w = np.asarray(edges[2], dtype=float) if len(edges) == 3 else np.ones(len(rec))
+    else:
+        arr = np.asarray(edges)
+        if arr.ndim != 2 or arr.shape[1] not in (2, 3):
+            raise ValueError(
+                "network_summary['edges'] must be (receiver, sender, weight) arrays "
+                f"or an (E, 2|3) array, got shape {arr.shape}"
+            )
+        rec, snd = arr[:, 0].astype(np.int64), arr[:, 1].astype(np.int64)
+        w = arr[:, 2].astype(float) if arr.shape[1] == 3 else np.ones(len(rec))
+    if not (len(rec) == len(snd) == len(w)):
+        raise ValueError("network_summary['edges']: receiver, sender, weight lengths differ")
+    return rec, snd, w
+
+
+def summary_scalars(summary: Mapping | None) -> dict[str, Any]:
+    """The JSON-able scalar entries of a network summary (``edges`` and arrays left out)."""
+    out: dict[str, Any] = {}
+    for k, v in dict(summary or {}).items():
+        if k == "edges":
+            continue
+        if isinstance(v, np.generic):
+            v = v.item()
+        if isinstance(v, float) and not math.isfinite(v):
+            v = None
+        if v is None or isinstance(v, str | bool | int | float):
+            out[str(k)] = v
+    return out
+
+
+def json_default(o: Any) -> Any:
+    """``json.dumps(default=...)`` for numpy values and paths."""
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o) if math.isfinite(o) else None
+    if isinstance(o, np.bool_):
+        return bool(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def config_json(config: Any) -> str:
+    """The composed config as a JSON string (``{}`` when absent)."""
+    return json.dumps(_plain(config) or {}, default=json_default, sort_keys=True)
+
+
+@dataclass
+class _Pending:
+    index: np.ndarray
+    parts: list[SimChunk] = field(default_factory=list)
+
+
+class BinBuffer:
+    """Regroup a scenario's chunk stream into blocks of whole simulated-time bins.
+
+    ``push`` keeps only steps with ``step % decimate == 0``, copies what it keeps (the caller's
+    arrays are never referenced afterwards, nor modified) and returns the bins that are complete
+    (a bin ``[k w, (k+1) w)`` is complete once a later sample arrived), one :class:`SimChunk`
+    per bin. ``drain`` returns what is left.
+
+    Parameters
+    ----------
+    width : float
+        Bin width in simulated seconds (``<= 0``: no binning, every push is returned at once).
+    decimate : int
+        Keep every ``decimate``-th integration step.
+    """
+
+    def __init__(self, width: float, decimate: int = 1) -> None:
+        self.width = float(width)
+        self.decimate = int(decimate)
+        self._pending: dict[str, _Pending] = {}
+
+    def push(self, chunk: SimChunk) -> list[SimChunk]:
+        """Add a chunk; return the completed bins (possibly of a previous index set)."""
+        chunk = self._keep(chunk)
+        out: list[SimChunk] = []
+        if chunk is None:
+            return out
+        pend = self._pending.get(chunk.scenario)
+        if pend is not None and not np.array_equal(pend.index, chunk.index):
+            out.extend(self._split(concat_chunks(pend.parts), final=True))
+            pend = None
+        if pend is None:
+            pend = self._pending[chunk.scenario] = _Pending(np.array(chunk.index, copy=True))
+        pend.parts.append(chunk)
+        if self.width <= 0:
+            out.append(concat_chunks(pend.parts))
+            pend.parts = []
+            return out
+        # Cheap test first: does the new chunk reach a later bin than the first pending sample?
+        first_bin = _bins(pend.parts[0].t[:1], self.width)[0]
+        last_bin = _bins(chunk.t[-1:], self.width)[0]
+        if last_bin == first_bin:
+            return out
+        merged = concat_chunks(pend.parts)
+        done = self._split(merged, final=False)
+        out.extend(done)
+        n_done = sum(len(c) for c in done)
+        pend.parts = [_slice(merged, slice(n_done, None))] if n_done < len(merged) else []
+        return out
+
+    def drain(self) -> list[SimChunk]:
+        """Return every pending sample (all scenarios), bin by bin."""
+        out: list[SimChunk] = []
+        for pend in self._pending.values():
+            if pend.parts:
+                out.extend(self._split(concat_chunks(pend.parts), final=True))
+        self._pending.clear()
+        return out
+
+    def _keep(self, chunk: SimChunk) -> SimChunk | None:
+        if len(chunk) == 0:
+            return None
+        if self.decimate > 1:
+            mask = np.asarray(chunk.step) % self.decimate == 0
+            if not mask.any():
+                return None
+            sel: Any = mask
+        else:
+            sel = slice(None)
+        return SimChunk(
+            scenario=str(chunk.scenario),
+            t=np.array(np.asarray(chunk.t, dtype=np.float64)[sel], copy=True),
+            step=np.array(np.asarray(chunk.step, dtype=np.int64)[sel], copy=True),
+            index=np.array(chunk.index, dtype=np.int64, copy=True),
+            x=np.array(np.asarray(chunk.x, dtype=np.float64)[sel], copy=True),
+            sigma=np.array(np.asarray(chunk.sigma, dtype=np.float64)[sel], copy=True),
+            u=np.array(np.asarray(chunk.u, dtype=np.float64)[sel], copy=True),
+            aggregates={
+                str(k): np.array(np.asarray(v, dtype=np.float64)[sel], copy=True)
+                for k, v in chunk.aggregates.items()
+            },
+        )
+
+    def _split(self, c: SimChunk, *, final: bool) -> list[SimChunk]:
+        b = _bins(c.t, self.width)
+        cuts = np.flatnonzero(np.diff(b)) + 1
+        edges = [0, *cuts.tolist()] + ([len(c)] if final else [])
+        return [_slice(c, slice(a, z)) for a, z in zip(edges[:-1], edges[1:], strict=True)]
+
+
+def _bins(t: np.ndarray, width: float) -> np.ndarray:
+    if width <= 0:
+        return np.zeros(len(t), dtype=np.int64)
+    return np.floor(np.asarray(t) / width + 1e-9).astype(np.int64)
+
+
+def _slice(c: SimChunk, s: slice) -> SimChunk:
+    return SimChunk(
+        scenario=c.scenario,
+        t=c.t[s],
+        step=c.step[s],
+        index=c.index,
+        x=c.x[s],
+        sigma=c.sigma[s],
+        u=c.u[s],
+        aggregates={k: v[s] for k, v in c.aggregates.items()},
+    )
+
+
+def concat_chunks(parts: list[SimChunk]) -> SimChunk:
+    """Concatenate chunks of one scenario and one index set along time."""
+    if len(parts) == 1:
+        return parts[0]
+    first = parts[0]
+    keys = list(first.aggregates)
+    for p in parts[1:]:
+        if list(p.aggregates) != keys:
+            raise ValueError(
+                f"scenario {first.scenario!r}: aggregates changed between chunks "
+                f"({keys} -> {list(p.aggregates)})"
+            )
+    return SimChunk(
+        scenario=first.scenario,
+        t=np.concatenate([p.t for p in parts]),
+        step=np.concatenate([p.step for p in parts]),
+        index=first.index,
+        x=np.concatenate([p.x for p in parts]),
+        sigma=np.concatenate([p.sigma for p in parts]),
+        u=np.concatenate([p.u for p in parts]),
+        aggregates={k: np.concatenate([p.aggregates[k] for p in parts]) for k in keys},
+    )
