@@ -389,13 +389,81 @@ def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
         "tuning": tuning,
         "sim": None,
     }
+    table = design_table(block, cert)
     if out is not None:
         import pyarrow.parquet as pq
 
-        pq.write_table(design_table(block, cert), out / "design.parquet")
+        pq.write_table(table, out / "design.parquet")  # kept even if the simulation fails
+    metrics["sim"] = _simulate_and_record(
+        network, block, cert, settings, table, out, plain, log_fn=log_fn
+    )
+    if out is not None:
         write_json_atomic(out / "metrics.json", metrics)
         (out / "COMPLETE").write_text("ok\n")
     return RunResult(metrics, block, cert, network, NetworkCLF(block.P), out, reports)
+
+
+def network_summary(network: Network, cert: NetworkCertificate, *, max_edges: int = 5000) -> dict:
+    """What the recorders draw: the topology (all edges, or a sample) and the certificate."""
+    net = network.interconnection
+    recv, send, w = net.edges(max_edges=max_edges)
+    return {
+        "name": net.name,
+        "n_subsystems": net.n_subsystems,
+        "kind": net.kind,
+        "n_edges": int(net.n_edges),
+        "edges": (recv, send, w),
+        "certified": bool(cert.certified),
+        "kappa": float(cert.kappa),
+        "alpha1": float(cert.alpha1),
+        "alpha2": float(cert.alpha2),
+    }
+
+
+def _simulate_and_record(network, block, cert, settings, table, out, plain, *, log_fn):
+    """Closed-loop scenarios (when ``sim.enabled``) streamed to the configured recorders.
+
+    Recorders are always closed, also on error; with ``out_dir`` unset nothing is recorded.
+    Returns the ``metrics["sim"]`` entry.
+    """
+    from ddism_lab.recorders import FanOut, make_recorder
+
+    sim_on = bool(settings.sim.get("enabled", False))
+    logger_kind = str(settings.logger.get("kind", "none"))
+    if not sim_on and (out is None or logger_kind == "none"):
+        return None
+    rec = (
+        make_recorder(
+            settings.logger,
+            out_dir=out,
+            run_id=f"{settings.experiment}-{out.parent.name}-{out.name}",
+            config=plain,
+            version=__version__,
+        )
+        if out is not None
+        else FanOut([])
+    )
+    with rec:
+        rec.log_design(table, network_summary(network, cert))
+        if not sim_on:
+            return None
+        if not cert.certified:
+            log_fn("simulation skipped: the network is not certified")
+            return {"skipped": "the network is not certified; nothing to simulate"}
+        from ddism_lab.simulate import simulate_from_config
+
+        t0 = time.perf_counter()
+        result = simulate_from_config(
+            network, block, cert, settings.sim, seed=settings.seed, out_dir=out, callbacks=[rec]
+        )
+        result["wall_s"] = time.perf_counter() - t0
+        for name, sm in result.get("scenarios", {}).items():
+            log_fn(
+                f"sim {name}: final |x|_inf={sm.get('final_norm_inf', float('nan')):.3g} "
+                f"max|sigma|={sm.get('max_abs_sigma', float('nan')):.3g} "
+                f"clf_bound_ok={sm.get('clf_bound_ok')}"
+            )
+        return result
 
 
 def _write_config(path: Path, plain: Any) -> None:

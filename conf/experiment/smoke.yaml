@@ -14,3 +14,14 @@ parallel:
   n_jobs: 1
   progress: false
 paper: {}
+# short closed-loop scenarios so the end-to-end check stays quick
+sim:
+  scenarios:
+    - name: iss_only
+      controller: iss_only
+      x0_box: 1.0
+      horizon: 0.5
+    - name: ism
+      controller: ism
+      x0_box: 1.0
+      horizon: 0.5

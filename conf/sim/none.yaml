@@ -1,0 +1,2 @@
+# No closed-loop simulation (design only).
+enabled: false

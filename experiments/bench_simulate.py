@@ -1,0 +1,156 @@
+"""Benchmark of the closed-loop simulator (``ddism_lab.simulate``) beside a numpy baseline.
+
+Designs the paper's ring (N=2000), fully connected (N=1000) and binary tree (N=4095) networks,
+then times 5 s of simulation at dt=1e-4 with the fused numba kernel (1 and 2 threads), the
+plain per-step numpy engine on a shorter horizon (its rate is per subsystem-step, so it
+extrapolates), a plant/dictionary given only as config strings, and a ring of N=100,000
+subsystems for 1 s (the ring's designed controllers tiled over the larger ring) with its
+peak memory. Run from the repository root::
+
+    python experiments/bench_simulate.py            # full (a few minutes)
+    python experiments/bench_simulate.py --quick    # 1 s horizons, N=20,000 large ring
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+
+import numpy as np
+
+from ddism_lab.design.algorithm import DesignBlock
+from ddism_lab.dictionary import Dictionary
+from ddism_lab.network import Network
+from ddism_lab.plant import PlantSpec
+from ddism_lab.simulate import simulate
+from ddism_lab.topology import ring
+
+CONF = "conf"
+
+
+def design(experiment: str):
+    """Design a paper network through the pipeline (sim disabled)."""
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+
+    from ddism_lab.pipeline import run
+
+    with initialize_config_dir(config_dir=str(Path(CONF).resolve()), version_base="1.3"):
+        cfg = compose(
+            "config",
+            overrides=[f"experiment={experiment}", "parallel.progress=false", "sim=none"],
+        )
+    t0 = time.perf_counter()
+    res = run(cfg)
+    print(
+        f"designed {experiment}: N={res.network.n_subsystems} in {time.perf_counter() - t0:.1f} s"
+    )
+    return res
+
+
+def tiled(res, N: int) -> tuple[Network, DesignBlock]:
+    """A ring of N subsystems carrying the designed controllers of ``res`` (tiled)."""
+    net0, b0 = res.network, res.block
+    net = Network(net0.plant, net0.dictionary, ring(N, 0.01), net0.pattern)
+    reps = -(-N // len(b0))
+    n, m, z = net.n_states, net.plant.n_inputs, net.dictionary.n_features
+    block = DesignBlock.empty(np.arange(N), n, m, z)
+    for name in ("K", "F", "C", "P", "B_hat"):
+        getattr(block, name)[:] = np.tile(getattr(b0, name), (reps, 1, 1))[:N]
+    block.scalars["Theta"][:] = np.tile(b0.scalars["Theta"], reps)[:N]
+    return net, block
+
+
+def custom_network(N: int) -> tuple[Network, DesignBlock]:
+    """A plant and dictionary given only as strings (n=2, m=1), with a synthetic controller
+    cancelling the nonlinear terms (so the run stays bounded)."""
+    spec = PlantSpec(
+        f=("x2", "-2*x1 + x1**3 - sin(x2) + 0.5*exp(-x1**2) + tanh(x1*x2)"),
+        B=((0.0,), (1.0,)),
+        gamma=("5*sin(60*t) + 2*cos(37*t)",),
+        gamma_bound=7.0,
+        name="custom",
+    )
+    terms = ["x1**2", "x1**3", "x1*x2", "sin(x2)", "exp(-x1**2)", "tanh(x1*x2)", "x2**3"]
+    d = Dictionary(2, terms)
+    A = np.zeros((2, d.n_features))
+    A[0, 1] = 1.0
+    A[1, 0] = -2.0
+    A[1, [d.index("x1**3"), d.index("sin(x2)"), d.index("exp(-x1**2)")]] = [1.0, -1.0, 0.5]
+    A[1, d.index("tanh(x1*x2)")] = 1.0
+    K = -A[1].copy()
+    K[:2] += [-20.0, -8.0]
+    block = DesignBlock.empty(np.arange(N), 2, 1, d.n_features)
+    block.K[:] = K
+    block.F[:] = A + np.array([[0.0], [1.0]]) @ K[None]
+    block.C[:] = [[1.0, 1.0]]
+    block.B_hat[:] = [[0.0], [1.0]]
+    block.P[:] = np.eye(2)
+    block.scalars["Theta"][:] = 7.05
+    return Network(spec, d, ring(N, 0.01), np.array([[0.0, 1.0], [1.0, 0.0]])), block
+
+
+def run_case(label, net, block, *, horizon, rows, **kw):
+    r = simulate(net, block, scenario="ism", x0=kw.pop("x0", 1.0), horizon=horizon, **kw)
+    m = r.metrics
+    rows.append(
+        (
+            label,
+            net.n_subsystems,
+            horizon,
+            kw.get("engine", "numba"),
+            kw.get("threads", 1),
+            m["wall_s"] - m["compile_s"],
+            m["compile_s"],
+            m["subsystem_steps_per_s"],
+            m["max_abs_sigma"],
+        )
+    )
+    print(
+        f"  {label:<34} N={net.n_subsystems:<7} T={horizon:<5} {kw.get('engine', 'numba'):<6}"
+        f" threads={kw.get('threads', 1)}  wall={rows[-1][5]:7.2f} s (+{m['compile_s']:.2f} s"
+        f" load/compile)  {m['subsystem_steps_per_s']:.3g} subsystem-steps/s"
+    )
+    return r
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="1 s horizons, N=20,000 large ring")
+    args = ap.parse_args()
+    T = 1.0 if args.quick else 5.0
+    big = 20_000 if args.quick else 100_000
+    rows: list[tuple] = []
+    nets = {k: design(f"paper_{k}") for k in ("ring", "fully_connected", "binary_tree")}
+    print("\nfused numba kernel vs plain numpy (ISM, x(0) in [-1, 1], dt=1e-4, Euler):")
+    for name, res in nets.items():
+        for threads in (1, 2):
+            run_case(name, res.network, res.block, horizon=T, threads=threads, rows=rows)
+        run_case(name, res.network, res.block, horizon=0.1, engine="numpy", rows=rows)
+    res = nets["ring"]
+    run_case("ring, x(0) in [-5e5, 5e5]", res.network, res.block, horizon=T, x0=5e5, rows=rows)
+    run_case("ring, RK4", res.network, res.block, horizon=T, integrator="rk4", rows=rows)
+    net, block = custom_network(2000)
+    print("config-string plant/dictionary (first call compiles its kernel):")
+    for threads in (1, 2):
+        run_case("custom plant + 9-term dictionary", net, block, horizon=T, threads=threads,
+                 rows=rows)  # fmt: skip
+    run_case("custom plant + 9-term dictionary", net, block, horizon=0.1, engine="numpy", rows=rows)
+    print(f"large ring (the ring design tiled to N={big}), 1 s:")
+    net, block = tiled(res, big)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    for threads in (1, 2):
+        run_case("ring", net, block, horizon=1.0, threads=threads, rows=rows)
+    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    run_case("ring", net, block, horizon=0.01, engine="numpy", rows=rows)
+    print(f"  peak RSS {rss1:.0f} MB (was {rss0:.0f} MB before the N={big} runs)")
+    print("\nsummary (wall excludes the one-off kernel load/compile):")
+    print(f"{'case':<34} {'N':>7} {'T':>5} {'engine':>6} {'thr':>3} {'wall s':>8} {'steps/s':>10}")
+    for label, N, h, eng, thr, wall, _, rate, _ in rows:
+        print(f"{label:<34} {N:>7} {h:>5} {eng:>6} {thr:>3} {wall:>8.2f} {rate:>10.3g}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,459 @@
+"""Closed-loop simulation of the designed networks (Section V): what a user relies on.
+
+The five paper networks are designed once per session (about 5-15 s each). Long runs are
+marked ``slow`` but run by default.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ddism_lab.design.algorithm import DesignBlock
+from ddism_lab.dictionary import Dictionary
+from ddism_lab.network import Network
+from ddism_lab.plant import Plant, PlantSpec
+from ddism_lab.recorders.base import SimChunk
+from ddism_lab.simulate import (
+    SimConfigError,
+    SimSettings,
+    SimulationError,
+    _generate_module_source,
+    _KernelSpec,
+    _load_kernel_module,
+    _stream_key,
+    _uniform_np,
+    clf_floor,
+    draw_initial_states,
+    ism_margin,
+    sigma_band,
+    simulate,
+    simulate_from_config,
+    transient_mismatch,
+)
+from ddism_lab.topology import fully_connected, ring
+
+CONF = "/work/main/conf"
+PAPER = ("fully_connected", "ring", "binary_tree", "star", "line")
+
+
+@functools.cache
+def _design(experiment: str):
+    from hydra import compose, initialize_config_dir
+
+    from ddism_lab.pipeline import run
+
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose(
+            "config",
+            overrides=[
+                f"experiment={experiment}",
+                "parallel.n_jobs=2",
+                "parallel.progress=false",
+                "sim=none",
+            ],
+        )
+    res = run(cfg)
+    assert res.certificate.certified, res.certificate.message
+    return res
+
+
+@pytest.fixture(scope="session")
+def design():
+    """``design("ring")`` -> RunResult of ``experiment=paper_ring`` (designed once)."""
+    return lambda name: _design(f"paper_{name}")
+
+
+def _collect(chunks: list[SimChunk]) -> dict[str, np.ndarray]:
+    out = {k: np.concatenate([getattr(c, k) for c in chunks]) for k in ("t", "step", "x")}
+    out["sigma"] = np.concatenate([c.sigma for c in chunks])
+    out["u"] = np.concatenate([c.u for c in chunks])
+    for name in chunks[0].aggregates:
+        out[name] = np.concatenate([c.aggregates[name] for c in chunks])
+    return out
+
+
+def _exact_closed_loop(network: Network, block: DesignBlock) -> DesignBlock:
+    """The design with ``F_i = A + B K_i`` from the true plant (Lemma 1's ``Delta G = I``
+    holding exactly): isolates the simulator from the design's numerical residuals."""
+    X = np.random.default_rng(0).uniform(-3, 3, (400, network.n_states))
+    A = np.linalg.lstsq(network.dictionary.transform(X), Plant(network.plant).f(X), rcond=None)[0]
+    exact = copy.deepcopy(block)
+    exact.F = A.T[None] + np.asarray(network.plant.B)[None] @ block.K
+    return exact
+
+
+# ------------------------------------------------------------------ settings and errors
+@pytest.mark.parametrize(
+    ("cfg", "needle"),
+    [
+        ({"dt": -1e-4}, "sim.dt must be > 0"),
+        ({"dt": "fast"}, "sim.dt must be a number"),
+        ({"dt": 1e-4, "control_period": 1.5e-4}, "sim.control_period=0.00015 must be an integer"),
+        ({"dt": 1e-4, "control_period": 5e-5}, "sim.control_period=5e-05 must be >= sim.dt"),
+        ({"integrator": "rk45"}, "sim.integrator='rk45'; choose one of euler, rk4"),
+        ({"engine": "jax"}, "sim.engine='jax'"),
+        ({"decimate": 0}, "sim.decimate must be >= 1"),
+        ({"x0_box": [1.0, -1.0]}, "sim.x0_box must be [lo, hi] with lo < hi"),
+        ({"x0_box": "big"}, "sim.x0_box must be a half-width"),
+        ({"representatives": []}, "sim.representatives must be a count"),
+        ({"perturbation": {"kind": "chirp"}}, "sim.perturbation.kind='chirp'"),
+        ({"perturbation": {"hold": 0}}, "sim.perturbation.hold must be > 0"),
+        ({"perturbation": {"amplitude": -1}}, "sim.perturbation.amplitude must be >= 0"),
+        ({"perturbation": {"frequncy": 3}}, "sim.perturbation.frequncy is not a simulation"),
+        ({"horizn": 3}, "sim.horizn is not a simulation setting"),
+        ({"n_jobs": 0}, "sim.n_jobs must be a positive integer or -1"),
+        ({"scenarios": []}, "sim.scenarios is empty"),
+        ({"scenarios": [{"name": "a", "controller": "smc"}]}, "sim.scenarios[0].controller='smc'"),
+        ({"scenarios": [{"name": "a", "controller": "ism", "horizon": 0}]}, "[0].horizon must be"),
+        (
+            {"scenarios": [{"name": "a", "controller": "ism"}, {"name": "a", "controller": "ism"}]},
+            "sim.scenarios[1].name='a' is used twice",
+        ),
+        ({"enabled": "yes"}, "sim.enabled must be true or false"),
+    ],
+)
+def test_bad_sim_config_names_the_key(cfg, needle):
+    with pytest.raises(SimConfigError) as err:
+        SimSettings.from_config(cfg)
+    assert needle in str(err.value)
+
+
+def test_bad_simulate_arguments_name_the_key(design):
+    res = design("ring")
+    net, block = res.network, res.block
+    with pytest.raises(SimConfigError, match="sim.perturbation.amplitude=30 exceeds"):
+        simulate(net, block, x0=1.0, horizon=0.01, perturbation={"kind": "sine", "amplitude": 30})
+    with pytest.warns(UserWarning, match="exceeds the design bound"):
+        simulate(
+            net,
+            block,
+            x0=1.0,
+            horizon=1e-3,
+            perturbation={"kind": "sine", "amplitude": 30, "allow_exceed": True},
+        )
+    with pytest.raises(SimConfigError, match="sim.perturbation.hold=0.00015 must be an integer"):
+        simulate(net, block, x0=1.0, horizon=0.01, perturbation={"kind": "random", "hold": 1.5e-4})
+    with pytest.raises(SimConfigError, match="sim.representatives contains 5000"):
+        simulate(net, block, x0=1.0, horizon=0.01, representatives=[1, 5000])
+    with pytest.raises(SimConfigError, match=r"x0 has shape \(3, 2\)"):
+        simulate(net, block, x0=np.zeros((3, 2)), horizon=0.01)
+    with pytest.raises(SimConfigError, match="controller is required"):
+        simulate(net, block, scenario="custom", x0=1.0, horizon=0.01)
+    broken = copy.deepcopy(block)
+    broken.K[7] = np.nan
+    with pytest.raises(SimulationError, match="1 of 2000 subsystem"):
+        simulate(net, broken, x0=1.0, horizon=0.01)
+
+
+def test_network_dependent_checks_fail_before_the_design():
+    s = SimSettings.from_config(
+        {"scenarios": [{"name": "a", "controller": "ism", "perturbation": {"kind": "random"}}],
+         "representatives": [0, 12], "dt": 3e-3}
+    )  # fmt: skip
+    with pytest.raises(SimConfigError, match=r"sim.scenarios\[0\].perturbation.hold=0.01 must"):
+        s.check(n_subsystems=20, gamma_bound=20.0)
+    s = SimSettings.from_config({"representatives": [0, 12]})
+    with pytest.raises(SimConfigError, match="sim.representatives contains 12 but the network"):
+        s.check(n_subsystems=10, gamma_bound=20.0)
+    s.check(n_subsystems=13, gamma_bound=20.0)
+
+
+def test_conf_groups_compose_and_validate():
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        default = SimSettings.from_config(compose("config").sim)
+        paper = SimSettings.from_config(compose("config", overrides=["sim=paper"]).sim)
+        none = SimSettings.from_config(compose("config", overrides=["sim=none"]).sim)
+        off = SimSettings.from_config(compose("config", overrides=["sim.enabled=false"]).sim)
+    assert default.enabled and not none.enabled and not off.enabled
+    assert [(s.controller, s.x0_box) for s in default.scenarios] == [
+        ("iss_only", (-1.0, 1.0)),
+        ("ism", (-5e5, 5e5)),
+    ]
+    assert {s.x0_box[1] for s in paper.scenarios} == {1.0, 5000.0, 5e5}
+
+
+# ------------------------------------------------------------------ reproducibility
+def test_counter_based_streams_match_the_kernel_and_ignore_chunking():
+    spec = _KernelSpec.build(
+        PlantSpec(("x2", "-x1"), ((0.0,), (1.0,)), ("0",), 1.0), Dictionary(2, []), np.eye(2)
+    )
+    kernel = _load_kernel_module(spec)
+    key = _stream_key(3, "random", 1)
+    ref = _uniform_np(key, np.arange(50), 1, 7)
+    assert np.array_equal(ref, [kernel._uniform(key, i, 1, 7) for i in range(50)])
+    assert 0.0 <= ref.min() and ref.max() < 1.0
+    big = draw_initial_states(1000, 2, 5e5, seed=4)
+    assert np.array_equal(big[:10], draw_initial_states(10, 2, 5e5, seed=4))
+    assert not np.array_equal(big, draw_initial_states(1000, 2, 5e5, seed=4, draw=1))
+    assert np.abs(big).max() <= 5e5 and abs(big.mean()) < 2e4
+
+
+def test_same_seed_same_trajectories(design):
+    res = design("ring")
+    runs = []
+    for seed in (5, 5, 6):
+        chunks: list[SimChunk] = []
+        r = simulate(
+            res.network, res.block, scenario="ism", x0=1.0, horizon=0.02, seed=seed,
+            perturbation={"kind": "random", "hold": 1e-3}, callbacks=[chunks.append],
+        )  # fmt: skip
+        runs.append((r, _collect(chunks)))
+    (a, ca), (b, cb), (c, _) = runs
+    assert np.array_equal(a.x_final, b.x_final)
+    for k in ca:
+        assert np.array_equal(ca[k], cb[k]), k
+    assert not np.allclose(a.x_final, c.x_final)
+
+
+def test_streaming_gives_the_same_arrays_as_one_block(design):
+    res = design("ring")
+    out = {}
+    for steps in (37, 100_000):
+        chunks: list[SimChunk] = []
+        r = simulate(
+            res.network, res.block, scenario="ism", x0=1.0, horizon=0.0503, decimate=3,
+            block_steps=steps, representatives=[0, 3, 1999], callbacks=[chunks.append],
+        )  # fmt: skip
+        assert all(isinstance(c, SimChunk) and c.scenario == "ism" for c in chunks)
+        out[steps] = (r, _collect(chunks), len(chunks))
+    (a, ca, na), (b, cb, nb) = out[37], out[100_000]
+    assert na > 10 and nb == 1
+    assert np.array_equal(a.x_final, b.x_final) and np.array_equal(a.zeta_final, b.zeta_final)
+    for k in ca:
+        assert np.array_equal(ca[k], cb[k]), k
+    # every 3rd of the 503 steps and the last one; sigma(0) = 0 by construction
+    assert ca["step"].tolist() == [*range(0, 503, 3), 503]
+    assert ca["x"].shape == (len(ca["step"]), 3, 2) and np.all(ca["sigma"][0] == 0)
+    for key in ("max_abs_sigma", "rms_last_second", "V_final", "control_effort", "steps"):
+        assert a.metrics[key] == b.metrics[key], key
+
+
+# ------------------------------------------------------------------ the two engines
+def _compare_engines(network, block, **kw):
+    got = {}
+    for engine in ("numba", "numpy"):
+        chunks: list[SimChunk] = []
+        r = simulate(network, block, engine=engine, callbacks=[chunks.append], **kw)
+        got[engine] = (r, _collect(chunks))
+    (a, ca), (b, cb) = got["numba"], got["numpy"]
+    scale = np.abs(a.x_final).max()
+    assert np.abs(a.x_final - b.x_final).max() <= 1e-9 * scale
+    assert np.abs(ca["x"] - cb["x"]).max() <= 1e-9 * np.abs(ca["x"]).max()
+    assert np.allclose(ca["V"], cb["V"], rtol=1e-9, atol=0)
+    assert np.abs(ca["sigma"] - cb["sigma"]).max() <= 1e-9 * max(1.0, scale)
+    assert a.metrics["max_abs_sigma"] == pytest.approx(b.metrics["max_abs_sigma"], rel=1e-6)
+    return a, b
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"scenario": "iss_only", "x0": 1.0, "horizon": 0.05},
+        {"scenario": "ism", "x0": 5e5, "horizon": 0.01},
+        {"scenario": "ism", "x0": 1.0, "horizon": 0.02, "control_period": 3e-4},
+        {"scenario": "ism", "x0": 1.0, "horizon": 0.01, "integrator": "rk4"},
+        {"scenario": "iss_only", "x0": 1.0, "horizon": 0.03, "perturbation": {"kind": "random"}},
+        {"scenario": "ism", "x0": 1.0, "horizon": 0.01, "boundary_layer": 1e-3},
+        {
+            "scenario": "iss_only",
+            "x0": 1.0,
+            "horizon": 0.02,
+            "perturbation": {"kind": "sine", "phase_spread": 6.0, "frequency": 50.0},
+        },
+    ],
+    ids=["iss", "ism_5e5", "zoh", "rk4", "random", "boundary_layer", "sine"],
+)
+@pytest.mark.parametrize("net", ["ring", "fully_connected", "binary_tree"])
+def test_numba_and_numpy_engines_agree(design, net, kw):
+    """Sparse (ring), all-to-all and re-ordered storage (the tree, see _locality_order)."""
+    if net != "ring" and kw.get("perturbation") is not None:
+        pytest.skip("the perturbation paths are topology-independent")
+    if net == "binary_tree" and kw["scenario"] != "ism":
+        pytest.skip("one ISS-only case is enough")
+    res = design(net)
+    _compare_engines(res.network, res.block, **kw)
+
+
+def test_generated_kernel_handles_any_config_plant_and_dictionary():
+    """n = 3, m = 2 (unit-vector law), an x-dependent perturbation and several dictionaries."""
+    spec = PlantSpec(
+        f=("x2", "x3 - sin(x1)", "-x1 + x2**3 + exp(-x3**2) + sat(x1)"),
+        B=((0.0, 0.0), (1.0, 0.0), (0.2, 1.0)),
+        gamma=("2*sin(10*t)*cos(x1)", "heaviside(t - 0.003) - 0.5"),
+        gamma_bound=3.0,
+        name="custom",
+    )
+    dictionary = Dictionary(3, ["x2**3", "exp(-x3**2)", "sat(x1)", "sin(x1)", "x1*x2"])
+    N, n, m, z = 40, 3, 2, dictionary.n_features
+    rng = np.random.default_rng(1)
+    block = DesignBlock.empty(np.arange(N), n, m, z)
+    block.K[:] = 0.1 * rng.standard_normal((N, m, z))
+    block.F[:] = 0.1 * rng.standard_normal((N, n, z))
+    block.C[:] = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) + 0.01 * rng.standard_normal(
+        (N, m, n)
+    )
+    block.B_hat[:] = np.asarray(spec.B)
+    block.P[:] = np.eye(n)
+    block.scalars["Theta"][:] = 4.0
+    for topo in (ring(N, 0.05), fully_connected(N, 0.01)):
+        net = Network(spec, dictionary, topo, np.eye(n))
+        for controller in ("ism", "iss_only"):
+            a, _ = _compare_engines(
+                net, block, scenario=controller, x0=1.0, horizon=0.01, integrator="rk4"
+            )
+            assert a.metrics["max_abs_gamma"] <= 3.0
+    source = _generate_module_source(_KernelSpec.build(spec, dictionary, np.eye(n)))
+    assert "eval(" not in source and "exec(" not in source
+
+
+@pytest.mark.slow
+def test_parallel_kernel_is_bitwise_identical(design):
+    res = design("ring")
+    a = simulate(res.network, res.block, scenario="ism", x0=1.0, horizon=0.02, threads=1)
+    b = simulate(res.network, res.block, scenario="ism", x0=1.0, horizon=0.02, threads=2)
+    assert np.array_equal(a.x_final, b.x_final) and a.metrics["V_final"] == b.metrics["V_final"]
+
+
+# ------------------------------------------------------------------ the paper's claims
+def test_without_ism_the_states_keep_fluctuating(design):
+    """Fig. 3 vs the ISM run from [-1, 1]: the RMS over the last second drops >= 10x."""
+    res = design("ring")
+    kappa = res.certificate.kappa
+    iss = simulate(res.network, res.block, scenario="iss_only", x0=1.0, horizon=3.0, kappa=kappa)
+    ism = simulate(res.network, res.block, scenario="ism", x0=1.0, horizon=3.0, kappa=kappa)
+    m_iss, m_ism = iss.metrics, ism.metrics
+    assert m_iss["rms_last_second"] >= 10 * m_ism["rms_last_second"]
+    assert m_iss["rms_last_second"] > 0.05 and not m_iss["converged"]
+    assert m_ism["converged"] and m_ism["final_norm_inf"] < 0.02
+    assert m_ism["clf_bound_ok"] and m_iss["clf_bound_ok"]
+    assert m_ism["max_abs_sigma_after_first_step"] <= 1.01 * m_ism["sigma_band"]
+    assert m_iss["max_abs_sigma"] == 0.0  # the ISM is off: sigma is reported as zeros
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("box", [5000.0, 5e5], ids=["5000", "5e5"])
+@pytest.mark.parametrize("net", PAPER)
+def test_paper_networks_with_ism(design, net, box):
+    """CLF bound and quasi-sliding band from the paper's initial boxes (first second)."""
+    res = design(net)
+    r = simulate(
+        res.network, res.block, scenario="ism", x0=box, horizon=1.0, kappa=res.certificate.kappa
+    )
+    m = r.metrics
+    assert not m["diverged"]
+    assert m["clf_bound_ok"], (m["clf_max_ratio"], m["clf_floor"])
+    band = m["sigma_band"]
+    assert band == pytest.approx(1e-4 * (20.1 + 20.0), rel=1e-3)  # dt |C B| (Theta + Gamma)
+    if m["max_abs_sigma_after_first_step"] > 1.01 * band:
+        # Lemma 3 needs sigma' = C B (u_ISM + gamma): the data-based closed loop F Z(x) of
+        # eq. transient_new must equal the true one. A residual of Delta G = I is multiplied
+        # by Z(x) (x1**2 = 2.5e11 at 5e5); beyond the margin eta the band cannot hold.
+        assert m["transient_mismatch_x0"] > m["ism_margin"], "band lost without a design cause"
+        pytest.xfail(
+            f"design residual: |C(f + B K Z - F Z)| = {m['transient_mismatch_x0']:.3g} at x(0) "
+            f"exceeds the ISM margin eta = {m['ism_margin']:.3g}; max|sigma| = "
+            f"{m['max_abs_sigma']:.3g} vs band {band:.3g}. Lemma 1's Delta G = I must hold to "
+            f"~{m['ism_margin'] / box**2:.0e} for this box (better-conditioned data)"
+        )
+
+
+@pytest.mark.slow
+def test_fully_connected_from_5e5_converges_in_the_sliding_band(design):
+    """Figs. 4-5 with Lemma 1 holding exactly: band from the first step on, convergence."""
+    res = design("fully_connected")
+    block = _exact_closed_loop(res.network, res.block)
+    r = simulate(
+        res.network, block, scenario="ism", x0=5e5, horizon=7.0, kappa=res.certificate.kappa
+    )
+    m = r.metrics
+    assert m["transient_mismatch_x0"] < m["ism_margin"]
+    assert m["max_abs_sigma_after_first_step"] <= 1.01 * m["sigma_band"]
+    assert m["clf_bound_ok"] and m["converged"] and m["final_norm_inf"] < 0.05
+    assert m["V_final"] < 1e-15 * m["V0"]
+
+
+@pytest.mark.slow
+def test_line_network_from_5000_converges(design):
+    """Fig. 6 with the designed controllers as they are."""
+    res = design("line")
+    r = simulate(
+        res.network, res.block, scenario="ism", x0=5000.0, horizon=10.0,
+        kappa=res.certificate.kappa, decimate=100,
+    )  # fmt: skip
+    m = r.metrics
+    assert m["clf_bound_ok"] and m["converged"], (m["final_norm_inf"], m["clf_max_ratio"])
+    assert m["max_abs_sigma_after_first_step"] <= 1.01 * m["sigma_band"]
+
+
+# ------------------------------------------------------------------ floor, band, divergence
+def test_floor_and_band_follow_from_the_sampling_period(design):
+    res = design("ring")
+    net, block = res.network, res.block
+    band1 = sigma_band(net, block, control_period=1e-4)
+    band2 = sigma_band(net, block, control_period=2e-4)
+    assert np.allclose(band2, 2 * band1) and band1.max() == pytest.approx(4.01e-3, rel=1e-3)
+    f1 = clf_floor(net, block, controller="ism", control_period=1e-4)
+    f2 = clf_floor(net, block, controller="ism", control_period=2e-4)
+    assert f2 == pytest.approx(4 * f1, rel=1e-9) and 0 < f1 < 1e3
+    assert clf_floor(net, block, controller="iss_only", control_period=1e-4) > 100 * f1
+    assert np.all(ism_margin(net, block) == pytest.approx(0.1, rel=1e-4))
+    assert transient_mismatch(net, block, np.zeros((2000, 2))).max() < 1e-6
+
+
+def test_divergence_stops_the_run_cleanly(design):
+    res = design("ring")
+    open_loop = copy.deepcopy(res.block)
+    open_loop.K[:] = 0.0  # x2' = x1**2 + ...: finite escape time
+    r = simulate(res.network, open_loop, scenario="iss_only", x0=3.0, horizon=5.0)
+    assert r.status == "diverged" and r.metrics["diverged"] and not r.metrics["converged"]
+    assert r.metrics["steps"] < 50_000 and "try a smaller sim.dt" in r.message
+
+
+# ------------------------------------------------------------------ pipeline entry point
+def test_simulate_from_config_runs_scenarios_streams_and_writes_figures(design, tmp_path: Path):
+    res = design("ring")
+    seen: list[tuple[str, int]] = []
+    cfg = {
+        "n_jobs": 2,
+        "horizon": 0.05,
+        "decimate": 5,
+        "block_steps": 120,
+        "figure_formats": ["png"],
+        "scenarios": [
+            {"name": "fig3", "controller": "iss_only", "x0_box": 1.0},
+            {"name": "fig4", "controller": "ism", "x0_box": 5e5, "horizon": 0.02},
+        ],
+    }
+    out = simulate_from_config(
+        res.network,
+        res.block,
+        res.certificate,
+        cfg,
+        seed=0,
+        out_dir=tmp_path,
+        callbacks=[lambda c: seen.append((c.scenario, int(c.step[0])))],
+    )
+    assert set(out["scenarios"]) == {"fig3", "fig4"} and out["enabled"]
+    m = out["scenarios"]["fig4"]
+    assert m["controller"] == "ism" and m["x0_box"] == [-5e5, 5e5] and m["steps"] == 200
+    assert m["kappa"] == pytest.approx(res.certificate.kappa)
+    # scenario by scenario, in time order
+    assert [s for s, _ in seen] == sorted((s for s, _ in seen), key=["fig3", "fig4"].index)
+    assert [k for s, k in seen if s == "fig3"] == sorted(k for s, k in seen if s == "fig3")
+    names = {Path(p).name for p in out["figures"]}
+    assert {"fig3_states.png", "fig4_states.png", "fig4_sliding.png", "lyapunov.png"} <= names
+    assert "fig3_sliding.png" not in names
+    assert all(Path(p).stat().st_size > 1000 for p in out["figures"])
+    for v in m.values():
+        assert v is None or isinstance(v, str | bool | int | float | list | dict)
+    assert not math.isnan(m["V0"])
+    off = simulate_from_config(res.network, res.block, res.certificate, {"enabled": False}, seed=0)
+    assert off["scenarios"] == {} and off["figures"] == []
