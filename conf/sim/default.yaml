@@ -27,7 +27,10 @@ perturbation:
   time: 0.0                # s (step): switch-on time
   seed: 0
   allow_exceed: false      # amplitude > gamma_bound is an error unless true
-# the paper's two main scenarios: Fig. 3 (u* only, [-1, 1]) and Fig. 4 (u* + u_ISM, [-5e5, 5e5])
+# Fig. 3 (u* only, from [-1, 1]) and the ISM run from [-5000, 5000] (the paper's Fig. 6 box).
+# The paper's Fig. 4 box [-5e5, 5e5] is in `sim=paper`: there x1^2 = 2.5e11 multiplies the
+# float64 rounding of the data (amplified by |G_i|) and, with the paper's T = 10, tau = 0.01, the
+# sliding variable leaves its band for most subsystems (see README, "Known limits").
 scenarios:
   - name: iss_only
     controller: iss_only
@@ -35,5 +38,5 @@ scenarios:
     horizon: 3.0
   - name: ism
     controller: ism
-    x0_box: 5.0e+5
+    x0_box: 5000.0
     horizon: 8.0
