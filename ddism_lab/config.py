@@ -46,6 +46,7 @@ from ddism_lab.design.algorithm import DesignSettings
 from ddism_lab.design.ism import ISMSettings, ISMSettingsError
 from ddism_lab.design.iss import FORMULATIONS, OBJECTIVES, ISSSettings, ISSSettingsError
 from ddism_lab.design.verify import VerifySettings
+from ddism_lab.util import to_plain
 
 __all__ = [
     "ConfigError",
@@ -98,7 +99,7 @@ class DataConf:
     internal_input: str = "random"
     internal_amplitude: float = 1.0
     derivative: str = "exact"
-    substeps: int = 4
+    substeps: int = 2
     prbs_hold: int = 1
     noise_std: float = 0.0
     savgol_window: int = 7
@@ -229,25 +230,6 @@ class RunSettings:
     paper: dict = field(default_factory=dict)
     resume: bool = False
     n_features: int = 0
-
-
-def to_plain(cfg: Any) -> Any:
-    """DictConfig/ListConfig -> plain dict/list (resolved); plain data passes through.
-
-    Examples
-    --------
-    >>> from omegaconf import OmegaConf
-    >>> to_plain(OmegaConf.create({"a": 1, "b": "${a}"}))
-    {'a': 1, 'b': 1}
-    """
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-
-        if isinstance(cfg, DictConfig | ListConfig):
-            return OmegaConf.to_container(cfg, resolve=True)
-    except ImportError:  # pragma: no cover
-        pass
-    return cfg
 
 
 def _num(
@@ -437,7 +419,7 @@ def validate_config(cfg: Any) -> RunSettings:
             internal_input=str(data.get("internal_input", "random")),
             internal_amplitude=_num(data, "internal_amplitude", "data", minimum=0, default=1.0),
             derivative=str(data.get("derivative", "exact")),
-            substeps=_num(data, "substeps", "data", integer=True, minimum=1, default=4),
+            substeps=_num(data, "substeps", "data", integer=True, minimum=1, default=2),
             prbs_hold=_num(data, "prbs_hold", "data", integer=True, minimum=1, default=1),
             noise_std=_num(data, "noise_std", "data", minimum=0, default=0.0),
             savgol_window=_num(data, "savgol_window", "data", integer=True, minimum=3, default=7),

@@ -84,7 +84,7 @@ class CollectionSettings:
     internal_input: str = "random"
     internal_amplitude: float = 1.0
     derivative: str = "exact"
-    substeps: int = 4
+    substeps: int = 2
     prbs_hold: int = 1
     noise_std: float = 0.0
     savgol_window: int = 7

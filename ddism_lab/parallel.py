@@ -32,7 +32,8 @@ def plan_shards(indices: np.ndarray, n_jobs: int, shard_size: int | None) -> lis
 
     With ``shard_size=None`` the size is chosen so that each worker gets about 2 shards
     (load balance against per-call overheads of the vectorised collection) but no shard has
-    fewer than 32 or more than 4096 subsystems.
+    fewer than 256 (the vectorised collection has a fixed cost per time step) or more than
+    4096 subsystems.
 
     Examples
     --------
@@ -44,7 +45,7 @@ def plan_shards(indices: np.ndarray, n_jobs: int, shard_size: int | None) -> lis
         return []
     if shard_size is None:
         jobs = effective_jobs(n_jobs)
-        shard_size = int(np.clip(np.ceil(indices.size / (2 * jobs)), 32, 4096))
+        shard_size = int(np.clip(np.ceil(indices.size / (2 * jobs)), 256, 4096))
     return [indices[k : k + shard_size] for k in range(0, indices.size, shard_size)]
 
 

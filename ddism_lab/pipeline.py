@@ -19,6 +19,7 @@ from ddism_lab.data import collect_trajectories
 from ddism_lab.design.algorithm import DesignBlock, design_dataset, run_algorithm1
 from ddism_lab.design.compose import NetworkCertificate, NetworkCLF, check_small_gain
 from ddism_lab.design.status import HINTS, Status
+from ddism_lab.design.verify import CHECKS
 from ddism_lab.dictionary import Dictionary
 from ddism_lab.metrics import PeakRSS, to_mbit
 from ddism_lab.network import Network, build_network
@@ -270,21 +271,7 @@ def design_table(block: DesignBlock, cert: NetworkCertificate):
         "T": block.T,
         "message": pa.array(block.messages),
     }
-    for k in (
-        "theta_bound",
-        "cond_delta",
-        "cond_delta_bar",
-        "res_data",
-        "res_data_bar",
-        "phi_min_eig",
-        "lmi_max_eig",
-        "res_thm1",
-        "res_thm2",
-        "res_thm3",
-        "cb_min_eig",
-        "theta_slack",
-        "res_B",
-    ):
+    for k in ("theta_bound", "cond_delta", "cond_delta_bar", "res_data", "res_data_bar", *CHECKS):
         cols[k] = sc[k]
     for k, v in block.timings.items():
         cols[f"t_{k}_s"] = v

@@ -96,6 +96,7 @@ from ddism_lab.expressions import SCALAR_HELPERS
 from ddism_lab.network import Network
 from ddism_lab.plant import Plant, PlantSpec
 from ddism_lab.recorders.base import SimChunk
+from ddism_lab.util import to_plain as _plain
 
 __all__ = [
     "CONTROLLERS",
@@ -537,17 +538,6 @@ of sim.dt=0.0001 (ratio 1.5); e.g. sim.control_period=0.0002
         out["perturbation"] = self.perturbation.to_dict()
         out["scenarios"] = [s.to_dict() for s in self.scenarios]
         return out
-
-
-def _plain(cfg: Any) -> Any:
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-
-        if isinstance(cfg, DictConfig | ListConfig):
-            return OmegaConf.to_container(cfg, resolve=True)
-    except ImportError:  # pragma: no cover
-        pass
-    return cfg
 
 
 def _representatives_value(value: object, key: str) -> int | tuple[int, ...]:

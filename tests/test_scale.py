@@ -62,7 +62,7 @@ def test_identical_on_a_local_dask_cluster():
 
 
 def test_infeasible_subsystem_inside_a_large_network():
-    s = _settings("topology.n_subsystems=3000", "design.max_rounds=2")
+    s = _settings("topology.n_subsystems=3000", "design.max_rounds=3")
     net = build_network(s.plant, s.dictionary, s.topology)
     kappa = np.full(3000, s.kappa)
     kappa[1234] = 1e9  # cond(Phi) <= cond_cap cannot hold

@@ -175,7 +175,7 @@ def test_conf_groups_compose_and_validate():
     assert default.enabled and not none.enabled and not off.enabled
     assert [(s.controller, s.x0_box) for s in default.scenarios] == [
         ("iss_only", (-1.0, 1.0)),
-        ("ism", (-5e5, 5e5)),
+        ("ism", (-5000.0, 5000.0)),
     ]
     assert {s.x0_box[1] for s in paper.scenarios} == {1.0, 5000.0, 5e5}
 

@@ -7,5 +7,5 @@ x0_amplitude: 3.0          # x0 uniform in [-a, a]^n, shared by both trajectorie
 internal_input: random     # zero | random: w_i injected during collection
 internal_amplitude: 1.0
 derivative: exact          # exact (noise-free, the paper) | forward (Remark 2)
-substeps: 4                # RK4 steps per sampling interval (exact derivative samples are f at the sampled states, so the data are consistent whatever the step)
+substeps: 2                # RK4 steps per sampling interval (h = 5 ms: local error ~1e-10; exact derivative samples are f at the sampled states, so the data are consistent whatever the step)
 prbs_hold: 1

@@ -277,7 +277,7 @@ class RoundReport:
     round: int
     n_attempted: int
     n_ok: int
-    T: int
+    T: int | list[int]
     composition: dict
     wall_s: float
 
@@ -305,7 +305,9 @@ def run_algorithm1(
     compose : callable ``(block) -> NetworkCertificate``
         Theorem 3 on the full block.
     T0 : int
-        Samples in round 0; round ``r`` uses ``ceil(T0 * T_growth**r)``.
+        Samples in round 0. A subsystem collected again gets a new excitation; its ``T``
+        grows by ``T_growth`` when its data were not rich enough, and from the second
+        repetition on in any case.
     settings : DesignSettings
     log : callable, optional
         Receives one line per round.
@@ -314,34 +316,39 @@ def run_algorithm1(
     -------
     (DesignBlock, NetworkCertificate, list of RoundReport)
     """
-    all_idx = np.arange(n_subsystems, dtype=np.int64)
     reports: list[RoundReport] = []
     block: DesignBlock | None = None
-    todo = all_idx
+    todo = np.arange(n_subsystems, dtype=np.int64)
+    T_next = np.full(n_subsystems, int(T0), np.int64)
     cert = None
     for rnd in range(max(1, settings.max_rounds)):
-        T = int(np.ceil(T0 * settings.T_growth**rnd))
         t0 = time.perf_counter()
-        new = collect_and_design(todo, rnd, T)
-        if block is None:
-            block = new
-        else:
-            block.update(todo, new)
+        # one call per distinct T (a round may mix new excitations and longer horizons)
+        Ts = np.unique(T_next[todo])
+        for T in Ts:
+            sel = todo[T_next[todo] == T]
+            new = collect_and_design(sel, rnd, int(T))
+            if block is None:
+                block = new
+            else:
+                block.update(sel, new)
+        assert block is not None
         cert = compose(block)
         ok = block.ok
+        T_label = int(Ts[0]) if Ts.size == 1 else [int(t) for t in Ts]
         reports.append(
             RoundReport(
                 rnd,
                 int(todo.size),
                 int(ok[todo].sum()),
-                T,
+                T_label,
                 cert.to_dict(),
                 time.perf_counter() - t0,
             )
         )
         if log:
             log(
-                f"round {rnd}: designed {todo.size} subsystem(s) with T={T}, "
+                f"round {rnd}: designed {todo.size} subsystem(s) with T={T_label}, "
                 f"{int(ok.sum())}/{n_subsystems} verified, composition "
                 f"{'holds' if cert.certified else 'fails'}"
                 + (f" (kappa={cert.kappa:.4g})" if cert.certified else f": {cert.message}")
@@ -355,5 +362,11 @@ def run_algorithm1(
         todo = failed.astype(np.int64)
         if todo.size == 0:
             break
+        # step 2 again: new excitation for everyone; a longer horizon where the data were not
+        # rich enough, and for everyone from the second repetition on
+        grow = (block.status[todo] == int(Status.DATA_NOT_RICH)) | (rnd >= 1)
+        T_next[todo] = np.where(
+            grow, np.ceil(block.T[todo] * settings.T_growth).astype(np.int64), block.T[todo]
+        )
     assert block is not None and cert is not None
     return block, cert, reports

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from ddism_lab.recorders.base import FanOut, SimChunk
+from ddism_lab.util import to_plain as _plain
 
 __all__ = [
     "LOGGER_KINDS",
@@ -96,18 +97,6 @@ def _options(section: str, given: Any, defaults: dict[str, Any]) -> dict[str, An
     given = dict(given or {})
     _check_keys(section, given, defaults)
     return {**defaults, **given}
-
-
-def _plain(obj: Any) -> Any:
-    """OmegaConf containers -> plain dict/list; everything else unchanged."""
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-
-        if isinstance(obj, DictConfig | ListConfig):
-            return OmegaConf.to_container(obj, resolve=True)
-    except ImportError:  # pragma: no cover
-        pass
-    return obj
 
 
 def _decimate(value: Any, section: str) -> int:
