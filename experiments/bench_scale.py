@@ -105,7 +105,8 @@ def one_case(topology: str, N: int) -> dict:
     common = ["parallel.n_jobs=2", "parallel.progress=false", "sim.enabled=false", "logger=none"]
     exp = "paper_binary_tree" if topology == "binary_tree" else "paper_ring"
     t0 = time.perf_counter()
-    run(_compose([f"experiment={exp}", "topology.n_subsystems=64", *common]))
+    # warm-up on enough subsystems to start and warm every worker (>= 2 shards of 256)
+    run(_compose([f"experiment={exp}", "topology.n_subsystems=1024", *common]))
     warm = time.perf_counter() - t0
     t0 = time.perf_counter()
     res = run(_compose([f"experiment={exp}", f"topology.n_subsystems={N}", *common]))
