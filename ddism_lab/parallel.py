@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
@@ -126,12 +125,8 @@ def execute(
 
     backend = settings.backend
     try:
-        if backend == "sequential" or (
-            backend != "dask"
-            and effective_jobs(settings.n_jobs) == 1
-            and len(tasks) >= 1
-            and settings.n_jobs == 1
-        ):
+        # one job needs no worker process (and keeps tracebacks and profiles in-process)
+        if backend == "sequential" or (backend != "dask" and settings.n_jobs == 1):
             run_serial()
             return results, failures
         ctx = _dask_backend(settings.address) if backend == "dask" else contextlib.nullcontext()
@@ -152,8 +147,3 @@ def execute(
         if bar is not None:
             bar.close()
     return results, failures
-
-
-def wall_clock() -> float:
-    """Monotonic seconds (one place to swap the clock in benchmarks)."""
-    return time.perf_counter()
