@@ -125,6 +125,7 @@ class DesignConf:
     T_growth: float = 2.0
     interface: str = "direct"
     tune_kappa: bool = False
+    robust: bool = False
     tune_samples: int = 8
 
 
@@ -136,6 +137,7 @@ class ISMConf:
     C: Any = None  # m x n matrix (list of rows); shape checked by validate_config
     theta_margin: float = 0.005
     boundary_layer: float = 0.0
+    b_estimator: str = "lemma"
 
 
 @dataclass
@@ -437,6 +439,7 @@ def validate_config(cfg: Any) -> RunSettings:
             residual_tol=_num(design, "residual_tol", "design", positive=True, default=1e-6),
             max_iter=_num(design, "max_iter", "design", integer=True, minimum=1, default=200),
             interface=str(design.get("interface", "cvxpy")),
+            robust=bool(design.get("robust", False)),
         )
         C = ism.get("C")
         ism_kw: dict[str, Any] = {}
@@ -446,6 +449,7 @@ def validate_config(cfg: Any) -> RunSettings:
             c_rule=str(ism.get("c_rule", "fixed")),
             theta_margin=_num(ism, "theta_margin", "ism", positive=True, default=0.005),
             boundary_layer=_num(ism, "boundary_layer", "ism", minimum=0, default=0.0),
+            b_estimator=str(ism.get("b_estimator", "lemma")),
             **ism_kw,
         )
     except ConfigError:

@@ -256,3 +256,28 @@ def test_design_package_never_imports_the_plant():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_robust_variant_certifies_noisy_ring():
+    """Beyond the paper: with noise 1e-8 on the measured states and derivatives the plain design
+    uses noise as fake actuation (thm3 fails); the robust variant (m dominant input directions of
+    E N, joint least-squares B) certifies, and the cancellation error stays small."""
+    common = [
+        "experiment=paper_ring",
+        "topology.n_subsystems=300",
+        "data.noise_std=1e-8",
+        "data.T=40",
+        "data.x0_amplitude=1",
+        "design.eq_tol=1e-6",
+        "sim.enabled=false",
+        "parallel.progress=false",
+    ]
+    plain = run(compose([*common, "design.max_rounds=1"]))
+    assert plain.block.ok.mean() < 0.5 and not plain.metrics["certified"]
+    robust = run(compose([*common, "design.robust=true", "ism.b_estimator=joint"]))
+    assert robust.metrics["certified"] and robust.block.ok.all()
+    K2 = robust.block.K[:, 0, 2:]
+    assert np.abs(K2 - [-1.0, -1.0, 0.0, 0.0, -1.0, 0.0, -1.0]).max() < 1e-2
+    np.testing.assert_allclose(
+        robust.block.B_hat[:, :, 0], np.broadcast_to([0, 1.0], (300, 2)), atol=1e-6
+    )

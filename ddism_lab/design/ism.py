@@ -49,14 +49,23 @@ class ISMSettings:
         Relative margin over the bound of eq. ``Theta`` (0.005 gives the paper's 20.1 for 20).
     boundary_layer : float
         Width of the optional boundary layer (0 = the paper's discontinuous law).
+    b_estimator : {"lemma", "joint"}
+        ``lemma``: eq. ``lemma_B`` (the paper), checked against the joint least squares of both
+        trajectories; ``joint`` (beyond the paper, for noisy data): the joint least-squares
+        estimate itself (both trajectories in one regression), the disagreement only reported.
     """
 
     c_rule: str = "fixed"
     C: tuple[tuple[float, ...], ...] | None = ((1.0, 1.0),)
     theta_margin: float = 0.005
     boundary_layer: float = 0.0
+    b_estimator: str = "lemma"
 
     def __post_init__(self) -> None:
+        if self.b_estimator not in ("lemma", "joint"):
+            raise ISMSettingsError(
+                f"ism.b_estimator={self.b_estimator!r}; choose one of ('lemma', 'joint')"
+            )
         if self.c_rule not in C_RULES:
             raise ISMSettingsError(f"ism.c_rule={self.c_rule!r}; choose one of {C_RULES}")
         if self.c_rule == "fixed" and self.C is None:
@@ -133,6 +142,7 @@ class ISMBatch:
     CB_min_eig: np.ndarray
     res_Q: np.ndarray
     res_B: np.ndarray
+    check_B: bool = True
 
 
 def joint_B(
@@ -192,6 +202,9 @@ def design_ism_batch(
         res_B = np.abs(B_hat - Bj).max(axis=(1, 2)) / np.maximum(
             np.abs(Bj).max(axis=(1, 2)), 1e-300
         )
+        if settings.b_estimator == "joint":
+            B_hat = Bj
+            C = choose_C(B_hat, settings)
         CB = C @ B_hat
         finite = np.isfinite(CB).reshape(S, -1).all(axis=1)
         sym = 0.5 * (CB + np.swapaxes(CB, 1, 2))
@@ -206,7 +219,19 @@ def design_ism_batch(
         status[r] = int(Status.ISM_FAILED)
         msgs[r] = f"lambda_min(sym(C_i B_i))={lam_min[r]:.3g} <= 0; {HINTS[Status.ISM_FAILED]}"
     theta = (1.0 + settings.theta_margin) * bound
-    return ISMBatch(status, msgs, B_hat, C, CB, theta, bound, lam_min, res_Q, res_B)
+    return ISMBatch(
+        status,
+        msgs,
+        B_hat,
+        C,
+        CB,
+        theta,
+        bound,
+        lam_min,
+        res_Q,
+        res_B,
+        check_B=settings.b_estimator == "lemma",
+    )
 
 
 def design_ism(

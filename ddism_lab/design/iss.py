@@ -81,6 +81,11 @@ class ISSSettings:
         Relative tolerance on the data equations (Lemma 1) and the SDP equalities.
     max_iter : int
         Clarabel iteration limit.
+    robust : bool
+        Beyond the paper (noisy data, eliminated formulation): restrict the null-space
+        coordinates of ``Y`` to the ``m_i`` dominant singular directions of ``E N`` (for
+        noise-free data ``E N = B U N`` has rank ``m_i``; the other directions are noise the SDP
+        would otherwise use as actuation, e.g. in unactuated rows).
     interface : {"cvxpy", "direct"}
         ``cvxpy``: the DPP-compiled cvxpy problem; ``direct``: the same eliminated problem
         assembled in conic form by hand and passed straight to Clarabel (no cvxpy overhead;
@@ -95,12 +100,15 @@ class ISSSettings:
     residual_tol: float = 1e-6
     max_iter: int = 200
     interface: str = "cvxpy"
+    robust: bool = False
 
     def __post_init__(self) -> None:
         if self.interface not in INTERFACES:
             raise ISSSettingsError(
                 f"design.interface={self.interface!r}; choose one of {INTERFACES}"
             )
+        if self.robust and self.formulation != "eliminated":
+            raise ISSSettingsError("design.robust=true needs design.formulation=eliminated")
         if self.interface == "direct" and self.formulation != "eliminated":
             raise ISSSettingsError(
                 "design.interface=direct supports design.formulation=eliminated only; "
@@ -476,12 +484,20 @@ def solve_iss_batch(
     t0 = time.perf_counter()
     if settings.formulation == "eliminated":
         Dpn, Nul, M1, M2 = _nullspace_data(Delta, E, n)
+        if settings.robust and M2.shape[2] > m:
+            # E N = B U N exactly for noise-free data (rank <= m); with noisy data the extra
+            # singular directions are noise that the SDP would use as fake actuation (huge
+            # Gamma). Keep the m dominant input directions of E N: Y = Delta^+[Phi; 0] + N V_m G'
+            _, _, Vt2 = np.linalg.svd(M2, full_matrices=False)
+            Vm = np.swapaxes(Vt2[:, :m], 1, 2)  # (S, r, m)
+            Nul, M2 = Nul @ Vm, M2 @ Vm
         # unit columns for E N: Gamma is rescaled back (better conditioned SDP when the input
         # nearly lies in the row space of Delta)
         nscale = np.maximum(np.linalg.norm(M2, axis=1), 1e-300)  # (S, r)
         M2s = M2 / nscale[:, None, :]
         G2, _ = solve_g2(Delta, E, n)
-    prob = get_problem(settings, n, z, T) if settings.interface == "cvxpy" else None
+    T_eff = z + M2s.shape[2] if settings.formulation == "eliminated" else T
+    prob = get_problem(settings, n, z, T_eff) if settings.interface == "cvxpy" else None
     if settings.interface == "direct":
         A_all, b_all = assemble_batch(
             M1,
@@ -493,7 +509,7 @@ def solve_iss_batch(
             objective=settings.objective,
         )
     t_setup = (time.perf_counter() - t0) / S
-    Gam = np.zeros((S, T - z, n))
+    Gam = np.zeros((S, Nul.shape[2] if settings.formulation == "eliminated" else T - z, n))
     for r in range(S):
         ts = time.perf_counter()
         try:
@@ -503,7 +519,7 @@ def solve_iss_batch(
                 )
             elif settings.interface == "direct":
                 status, Phi_r, Gam_r = solve_assembled(
-                    A_all[r], b_all[r], n, T - z, settings.objective, settings.max_iter
+                    A_all[r], b_all[r], n, M2s.shape[2], settings.objective, settings.max_iter
                 )
                 sol = {"Phi": Phi_r, "Gamma": Gam_r}
             else:

@@ -110,7 +110,7 @@ def verify_batch(
         if ism is not None:
             if not c["cb_min_eig"] > 0:
                 problems.append(f"C_i B_i not positive definite (lambda_min={c['cb_min_eig']:.3g})")
-            if not c["res_B"] <= settings.b_tol:
+            if ism.check_B and not c["res_B"] <= settings.b_tol:
                 problems.append(
                     f"B_i estimate (eq. lemma_B) disagrees with the joint least-squares check by "
                     f"{c['res_B']:.3g} > design.b_tol={settings.b_tol:g}"
