@@ -1,7 +1,8 @@
 """How the certificate degrades with measurement noise (beyond the paper's noise-free data).
 
 For each noise level sigma (additive Gaussian noise on the sampled states, and on the
-derivative samples when they are "exact") and each derivative estimator, the paper's ring
+derivative samples when they are "exact"), each derivative estimator, and the plain and the
+robust design (``design.robust=true ism.b_estimator=joint``), the paper's ring
 (N = 200 here, T = 40 samples) is designed with the a-posteriori tolerances relaxed to the
 noise level (``design.residual_tol = design.eq_tol = design.b_tol = max(tol, 100 sigma)``), and
 the table reports: the fraction of subsystems verified, whether the network is certified, its
@@ -34,9 +35,15 @@ def main() -> int:
     from ddism_lab.pipeline import run
 
     rows = []
-    for estimator in ("exact", "forward", "savgol"):
-        for sigma in (0.0, 1e-8, 1e-6, 1e-4, 1e-2):
+    variants = [("plain", e) for e in ("exact", "forward", "savgol")] + [("robust", "exact")]
+    for variant, estimator in variants:
+        for sigma in (0.0, 1e-8, 1e-7, 1e-6, 1e-4, 1e-2):
             tol = max(1e-8, 100 * sigma)
+            extra = (
+                ["design.robust=true", "ism.b_estimator=joint", "data.x0_amplitude=1"]
+                if variant == "robust"
+                else []
+            )
             t0 = time.perf_counter()
             r = run(
                 compose(
@@ -51,6 +58,7 @@ def main() -> int:
                         f"design.b_tol={max(tol, 1e-6)}",
                         "sim.enabled=false",
                         "parallel.progress=false",
+                        *extra,
                     ]
                 )
             )
@@ -59,6 +67,7 @@ def main() -> int:
             err = np.abs(b.K[ok][:, 0, 2:] - TRUE_K2).max() if ok.any() else np.nan
             rows.append(
                 {
+                    "variant": variant,
                     "derivative": estimator,
                     "noise_std": sigma,
                     "verified_fraction": ok.mean(),
@@ -81,10 +90,10 @@ def main() -> int:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
-    for est, g in df.groupby("derivative"):
+    for (var, est), g in df.groupby(["variant", "derivative"]):
         x = g["noise_std"].replace(0.0, 1e-10)
-        ax[0].semilogx(x, g["verified_fraction"], "o-", label=est)
-        ax[1].loglog(x, g["max_cancellation_error"], "o-", label=est)
+        ax[0].semilogx(x, g["verified_fraction"], "o-", label=f"{var}, {est}")
+        ax[1].loglog(x, g["max_cancellation_error"], "o-", label=f"{var}, {est}")
     ax[0].set(xlabel="noise std (0 drawn at 1e-10)", ylabel="verified fraction")
     ax[1].set(xlabel="noise std", ylabel="max |K2 - K2_true|")
     ax[0].legend()
