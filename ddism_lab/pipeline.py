@@ -52,13 +52,7 @@ def _compiled(plant: dict, dictionary: dict) -> tuple[Plant, Dictionary]:
     key = json.dumps([plant, dictionary], sort_keys=True)
     hit = _WORKER.get(key)
     if hit is None:
-        spec = PlantSpec(
-            f=tuple(plant["f"]),
-            B=tuple(map(tuple, plant["B"])),
-            gamma=tuple(plant["gamma"]),
-            gamma_bound=plant["gamma_bound"],
-            name=plant.get("name", "plant"),
-        )
+        spec = PlantSpec.from_config(plant)
         hit = (Plant(spec), Dictionary.from_spec(dictionary))
         _WORKER[key] = hit
     return hit

@@ -1091,7 +1091,7 @@ def _gen_stage(e: _Emitter, sp: _KernelSpec, src: str, tvar: str, goff: str, wri
 
 def _gen_globals(e: _Emitter, sp: _KernelSpec, src: str, tvar: str, goff: str) -> None:
     """Per-stage quantities shared by all subsystems: all-to-all sums, global gamma."""
-    n, m = sp.n, sp.m
+    n = sp.n
     e("if _a2a:")
     with e.indent():
         for a in range(n):
@@ -1101,17 +1101,7 @@ def _gen_globals(e: _Emitter, sp: _KernelSpec, src: str, tvar: str, goff: str) -
             for a in range(n):
                 e(f"_S[{a}] += {src}[_i, {a}]")
     e(f"t = {tvar}")
-    if sp.gamma_mode == "global":
-        e("if _pk == 1:")
-        with e.indent():
-            e(*_cse([(f"_gg[{goff} + {c}]", s) for c, s in enumerate(sp.gamma_src)], "_tg_"))
-    e("if _pk == 2:")
-    with e.indent():
-        e(f"_gg[{goff}] = math.sin(_om * t)", f"_gg[{goff} + 1] = math.cos(_om * t)")
-    e("elif _pk == 4:")
-    with e.indent():
-        for c in range(m):
-            e(f"_gg[{goff} + {c}] = _ac if t >= _tstep else 0.0")
+    _gen_globals_gamma_only(e, sp, "t", goff)
 
 
 def _gen_kernel(e: _Emitter, sp: _KernelSpec, name: str, *, rk4: bool) -> None:

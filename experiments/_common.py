@@ -47,3 +47,14 @@ def ddism_lab(*overrides: str, quiet: bool = True) -> Job:
     proc = subprocess.run(args, capture_output=quiet, text=True, cwd=REPO)
     wall = time.perf_counter() - t0
     return Job(list(overrides), proc.returncode, wall, proc.stdout or "", proc.stderr or "")
+
+
+def split_overrides(argv: list[str] | None) -> tuple[list[str], list[str]]:
+    """``[args..., "--", overrides...]`` -> ``(args, overrides)`` (argv defaults to sys.argv)."""
+    import sys
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--" in argv:
+        k = argv.index("--")
+        return argv[:k], argv[k + 1 :]
+    return argv, []

@@ -26,7 +26,7 @@ import json
 import sys
 from pathlib import Path
 
-from _common import ddism_lab, output_root
+from _common import ddism_lab, output_root, split_overrides
 
 from ddism_lab.tables import find_runs
 
@@ -54,11 +54,7 @@ def figures_for(run: Path) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     """Command line of the recipe (see the module docstring)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    overrides: list[str] = []
-    if "--" in argv:
-        k = argv.index("--")
-        argv, overrides = argv[:k], argv[k + 1 :]
+    argv, overrides = split_overrides(argv)
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("runs", nargs="*", help="run folders (default: simulate the paper networks)")
     p.add_argument("--out", type=Path, default=None, help="default: <outputs>/figures")

@@ -21,10 +21,9 @@ moves the outputs as for ``ddism-lab``.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-from _common import ddism_lab, output_root
+from _common import ddism_lab, output_root, split_overrides
 
 from ddism_lab.tables import (
     PAPER_COLUMNS,
@@ -76,11 +75,7 @@ def reproduce(
 
 def main(argv: list[str] | None = None) -> int:
     """Command line of the recipe (see the module docstring)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    overrides: list[str] = []
-    if "--" in argv:
-        k = argv.index("--")
-        argv, overrides = argv[:k], argv[k + 1 :]
+    argv, overrides = split_overrides(argv)
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, default=None, help="default: <outputs>/table1")
     p.add_argument("--only", nargs="+", choices=PAPER_EXPERIMENTS, default=PAPER_EXPERIMENTS)

@@ -21,11 +21,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import pandas as pd
-from _common import ddism_lab, output_root
+from _common import ddism_lab, output_root, split_overrides
 
 SIZES = (1000, 3000, 10000, 30000, 100000)
 
@@ -92,11 +91,7 @@ def _plot(df: pd.DataFrame, path: Path) -> bool:
 
 def main(argv: list[str] | None = None) -> int:
     """Command line of the recipe (see the module docstring)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    overrides: list[str] = []
-    if "--" in argv:
-        k = argv.index("--")
-        argv, overrides = argv[:k], argv[k + 1 :]
+    argv, overrides = split_overrides(argv)
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", nargs="+", type=int, default=SIZES)
     p.add_argument("--out", type=Path, default=None, help="default: <outputs>/scaling")

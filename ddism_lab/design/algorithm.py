@@ -51,6 +51,10 @@ class DesignSettings:
     T_growth: float = 2.0
 
 
+#: per-subsystem array fields of a DesignBlock (leading axis S), the index first
+ARRAY_FIELDS = ("index", "status", "verified", "P", "K", "F", "B_hat", "C", "round", "T")
+
+
 @dataclass
 class DesignBlock:
     """Compact per-subsystem results for a set of subsystems (leading axis S)."""
@@ -101,12 +105,12 @@ class DesignBlock:
     def update(self, rows: np.ndarray, other: DesignBlock) -> None:
         """Overwrite ``rows`` of this block with ``other`` (same length as ``rows``)."""
         rows = np.asarray(rows)
-        for name in ("status", "verified", "P", "K", "F", "B_hat", "C", "round", "T"):
+        for name in ARRAY_FIELDS[1:]:  # the index stays
             getattr(self, name)[rows] = getattr(other, name)
         for k in self.scalars:
             self.scalars[k][rows] = other.scalars[k]
         for k in self.timings:
-            self.timings[k][rows] += other.timings[k]
+            self.timings[k][rows] += other.timings[k]  # time adds up over Algorithm-1 rounds
         for r, msg in zip(rows, other.messages, strict=True):
             self.messages[int(r)] = msg
 
@@ -115,37 +119,16 @@ class DesignBlock:
         """Concatenate blocks (in the given order)."""
         b0 = blocks[0]
         return DesignBlock(
-            index=np.concatenate([b.index for b in blocks]),
-            status=np.concatenate([b.status for b in blocks]),
-            verified=np.concatenate([b.verified for b in blocks]),
+            **{name: np.concatenate([getattr(b, name) for b in blocks]) for name in ARRAY_FIELDS},
             messages=[m for b in blocks for m in b.messages],
             scalars={k: np.concatenate([b.scalars[k] for b in blocks]) for k in b0.scalars},
-            P=np.concatenate([b.P for b in blocks]),
-            K=np.concatenate([b.K for b in blocks]),
-            F=np.concatenate([b.F for b in blocks]),
-            B_hat=np.concatenate([b.B_hat for b in blocks]),
-            C=np.concatenate([b.C for b in blocks]),
-            round=np.concatenate([b.round for b in blocks]),
-            T=np.concatenate([b.T for b in blocks]),
             timings={k: np.concatenate([b.timings[k] for b in blocks]) for k in b0.timings},
         )
 
     def nbytes(self) -> int:
         """Bytes held by the numeric arrays."""
-        arrs = [
-            self.index,
-            self.status,
-            self.verified,
-            self.P,
-            self.K,
-            self.F,
-            self.B_hat,
-            self.C,
-            self.round,
-            self.T,
-            *self.scalars.values(),
-            *self.timings.values(),
-        ]
+        arrs = [getattr(self, name) for name in ARRAY_FIELDS]
+        arrs += [*self.scalars.values(), *self.timings.values()]
         return int(sum(a.nbytes for a in arrs))
 
 
