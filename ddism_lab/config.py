@@ -104,6 +104,7 @@ class DataConf:
     noise_std: float = 0.0
     savgol_window: int = 7
     savgol_order: int = 3
+    precision: str = "auto"
 
 
 @dataclass
@@ -121,7 +122,7 @@ class DesignConf:
     eq_tol: float = 1e-8
     b_tol: float = 1e-6
     max_iter: int = 200
-    max_rounds: int = 3
+    max_rounds: int = 5
     T_growth: float = 2.0
     interface: str = "direct"
     tune_kappa: bool = False
@@ -138,6 +139,8 @@ class ISMConf:
     theta_margin: float = 0.005
     boundary_layer: float = 0.0
     b_estimator: str = "lemma"
+    region: float = 0.0
+    region_safety: float = 5.0
 
 
 @dataclass
@@ -426,6 +429,7 @@ def validate_config(cfg: Any) -> RunSettings:
             noise_std=_num(data, "noise_std", "data", minimum=0, default=0.0),
             savgol_window=_num(data, "savgol_window", "data", integer=True, minimum=3, default=7),
             savgol_order=_num(data, "savgol_order", "data", integer=True, minimum=1, default=3),
+            precision=str(data.get("precision", "auto")),
         )
         for key, known in (("formulation", FORMULATIONS), ("objective", OBJECTIVES)):
             if key in design and design[key] not in known:
@@ -450,6 +454,8 @@ def validate_config(cfg: Any) -> RunSettings:
             theta_margin=_num(ism, "theta_margin", "ism", positive=True, default=0.005),
             boundary_layer=_num(ism, "boundary_layer", "ism", minimum=0, default=0.0),
             b_estimator=str(ism.get("b_estimator", "lemma")),
+            region=_num(ism, "region", "ism", minimum=0, default=0.0),
+            region_safety=_num(ism, "region_safety", "ism", minimum=1, default=5.0),
             **ism_kw,
         )
     except ConfigError:
@@ -472,7 +478,7 @@ def validate_config(cfg: Any) -> RunSettings:
             eq_tol=_num(design, "eq_tol", "design", positive=True, default=1e-8),
             b_tol=_num(design, "b_tol", "design", positive=True, default=1e-6),
         ),
-        max_rounds=_num(design, "max_rounds", "design", integer=True, minimum=1, default=3),
+        max_rounds=_num(design, "max_rounds", "design", integer=True, minimum=1, default=5),
         T_growth=_num(design, "T_growth", "design", minimum=1.0, default=2.0),
     )
     _check_rank_condition(data_s.T, n_features, dict(cfg["dictionary"]), design_s)

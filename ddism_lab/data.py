@@ -32,6 +32,9 @@ __all__ = [
 
 EXCITATIONS = ("uniform", "prbs", "multisine")
 DERIVATIVES = ("exact", "forward", "central", "savgol")
+PRECISIONS = ("auto", "extended", "float64")
+#: True where ``np.longdouble`` carries more digits than float64 (x86-64 Linux: 64-bit mantissa)
+HAS_EXTENDED = bool(np.finfo(np.longdouble).eps < 1e-18)
 INTERNAL_INPUTS = ("zero", "random")
 
 
@@ -74,6 +77,16 @@ class CollectionSettings:
         the derivative samples when ``derivative="exact"``); 0 is the paper's noise-free case.
     savgol_window, savgol_order : int
         Window length (odd) and polynomial order of the Savitzky-Golay differentiator.
+    precision : {"auto", "extended", "float64"}
+        Arithmetic of the exact derivative samples ``X^+ = f(X) + B U + D W``. The states are
+        float64 samples; ``extended`` evaluates ``X^+`` at them in ``np.longdouble`` (about
+        1e-19 relative rounding instead of 1e-16), and the designer then forms ``Delta``,
+        ``E``, ``G``, ``K_i`` and ``F_i`` in the same precision (see
+        :func:`ddism_lab.design.iss.refine_gains`). This matters only where ``Z(x)`` is huge:
+        from the paper's ``x(0)`` in ``[-5e5, 5e5]`` the data rounding of ``E`` times ``|G_i|``
+        times ``x1**2 = 2.5e11`` is the sliding variable's mismatch (README, "Known limits").
+        ``auto`` is ``extended`` with ``derivative="exact"`` and no noise on a platform whose
+        ``np.longdouble`` is wider than float64, else ``float64``.
     """
 
     T: int = 10
@@ -89,6 +102,7 @@ class CollectionSettings:
     noise_std: float = 0.0
     savgol_window: int = 7
     savgol_order: int = 3
+    precision: str = "auto"
 
     def __post_init__(self) -> None:
         if not isinstance(self.T, int | np.integer) or self.T < 2:
@@ -113,6 +127,13 @@ class CollectionSettings:
             raise DataError(f"data.prbs_hold must be >= 1, got {self.prbs_hold!r}")
         if not (np.isfinite(self.noise_std) and self.noise_std >= 0):
             raise DataError(f"data.noise_std must be a finite number >= 0, got {self.noise_std!r}")
+        if self.precision not in PRECISIONS:
+            raise DataError(f"data.precision={self.precision!r}; choose one of {PRECISIONS}")
+        if self.precision == "extended" and self.derivative != "exact":
+            raise DataError(
+                f"data.precision=extended applies to exact derivative samples only, but "
+                f"data.derivative={self.derivative!r}; use data.precision=float64 (or auto)"
+            )
         if self.savgol_window < 3 or self.savgol_window % 2 == 0:
             raise DataError(
                 f"data.savgol_window must be an odd integer >= 3, got {self.savgol_window!r}"
@@ -121,6 +142,15 @@ class CollectionSettings:
             raise DataError(
                 f"data.savgol_order must be in [1, savgol_window), got {self.savgol_order!r}"
             )
+
+    @property
+    def extended(self) -> bool:
+        """Whether the derivative samples are evaluated in ``np.longdouble`` (see ``precision``)."""
+        if self.precision == "float64" or self.derivative != "exact":
+            return False
+        if self.precision == "extended":
+            return True
+        return HAS_EXTENDED and self.noise_std == 0
 
     @property
     def margins(self) -> tuple[int, int]:
@@ -212,13 +242,18 @@ class Dataset:
         """Samples per trajectory ``T``."""
         return self.X.shape[2]
 
+    @property
+    def dtype(self) -> np.dtype:
+        """Working precision of the derivative samples (float64, or longdouble if extended)."""
+        return np.result_type(self.Xdot.dtype, np.float64)
+
     def DW(self) -> np.ndarray:
-        """``D_i W_i`` for the excited trajectory, shape (S, n, T)."""
-        return np.einsum("snp,spt->snt", self.D, self.W)
+        """``D_i W_i`` for the excited trajectory, shape (S, n, T), in :attr:`dtype`."""
+        return _dw(self.D, self.W, self.dtype)
 
     def DWbar(self) -> np.ndarray:
-        """``D_i bar W_i`` for the zero-input trajectory, shape (S, n, T)."""
-        return np.einsum("snp,spt->snt", self.D, self.Wbar)
+        """``D_i bar W_i`` for the zero-input trajectory, shape (S, n, T), in :attr:`dtype`."""
+        return _dw(self.D, self.Wbar, self.dtype)
 
     def take(self, rows: Sequence[int] | np.ndarray) -> Dataset:
         """The sub-dataset of the given shard rows."""
@@ -228,6 +263,11 @@ class Dataset:
     def nbytes(self) -> int:
         """Bytes held by the arrays."""
         return int(sum(getattr(self, k).nbytes for k in self.__dataclass_fields__))
+
+
+def _dw(D: np.ndarray, W: np.ndarray, dtype: np.dtype) -> np.ndarray:
+    """``D W`` per subsystem in the given precision (the same operation plant- and design-side)."""
+    return np.einsum("snp,spt->snt", D.astype(dtype, copy=False), W.astype(dtype, copy=False))
 
 
 def subsystem_rng(seed: int, index: int, round_: int = 0) -> np.random.Generator:
@@ -399,9 +439,13 @@ def collect_trajectories(
     Xbarfull = _simulate(plant, x0, np.zeros_like(U), DWbar, settings)
     win = slice(lead, lead + T)
     if settings.derivative == "exact":
+        # exact samples of f at the (float64) sampled states; in extended precision when asked,
+        # so the data equations X^+ = A Z(X) + B U + D W hold to ~1e-19 (precision docstring)
+        dt = np.longdouble if settings.extended else np.float64
+        Xw, Xbw = Xfull[:, :, win].astype(dt), Xbarfull[:, :, win].astype(dt)
         with np.errstate(all="ignore"):
-            Xdot = _rhs(plant, Xfull[:, :, win], U[:, :, win], DW[:, :, win])
-            Xdotbar = _rhs(plant, Xbarfull[:, :, win], np.zeros((S, m, T)), DWbar[:, :, win])
+            Xdot = _rhs(plant, Xw, U[:, :, win].astype(dt), _dw(D, W[:, :, win], dt))
+            Xdotbar = _rhs(plant, Xbw, np.zeros((S, m, T), dt), _dw(D, Wbar[:, :, win], dt))
         if noise:
             Xdot = Xdot + settings.noise_std * nD
             Xdotbar = Xdotbar + settings.noise_std * nDbar

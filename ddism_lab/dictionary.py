@@ -193,7 +193,9 @@ the linear block x1..x2 is always included, so list only nonlinear (or constant)
     def _check(self, X: Any) -> np.ndarray:
         if np.iscomplexobj(X):
             raise DictionaryError("Dictionary.transform: X must be real, got complex values")
-        X = np.asarray(X, dtype=np.float64)
+        X = np.asarray(X)
+        if X.dtype != np.longdouble:  # longdouble stays (the extended-precision design path)
+            X = np.asarray(X, dtype=np.float64)
         if X.ndim == 0 or X.shape[-1] != self._n:
             raise DictionaryError(
                 f"Dictionary.transform: X has shape {X.shape}, expected shape "
@@ -214,7 +216,7 @@ the linear block x1..x2 is always included, so list only nonlinear (or constant)
         numpy.ndarray, shape (..., n_nonlinear)
         """
         X = self._check(X)
-        out = np.empty(X.shape[:-1] + (self.n_nonlinear,), dtype=np.float64)
+        out = np.empty(X.shape[:-1] + (self.n_nonlinear,), dtype=X.dtype)
         columns = [X[..., i] for i in range(self._n)]
         for j, expr in enumerate(self._exprs):
             out[..., j] = expr(*columns)

@@ -400,6 +400,18 @@ def _check_variables(variables: object, key: str) -> tuple[str, ...]:
 # --------------------------------------------------------------------------- evaluation
 
 
+def _real_dtype(values: Any) -> type:
+    """``np.longdouble`` if any value is a longdouble array or scalar, else ``np.float64``.
+
+    Extended precision is opt-in by the argument type only (``data.precision``): float64 inputs
+    always give float64 results, bit for bit as before.
+    """
+    for v in values:
+        if getattr(v, "dtype", None) == np.longdouble and np.longdouble is not np.float64:
+            return np.longdouble
+    return np.float64
+
+
 def _build(tree: _Tree) -> Callable[[Mapping[str, np.ndarray]], Any]:
     kind = tree[0]
     if kind in ("num", "const"):
@@ -521,7 +533,8 @@ class Expression:
 
         Arguments are given positionally in :attr:`variables` order and/or by keyword.
         Variables that do not occur in the expression may be omitted.  The result is a new
-        float64 array whose shape is the broadcast shape of all supplied arguments (so a
+        float64 array (``np.longdouble`` when an argument is ``np.longdouble``: the extended
+        precision data path) whose shape is the broadcast shape of all supplied arguments (so a
         constant expression still returns an array of the arguments' shape).  Floating-point
         warnings are suppressed: overflow gives inf, invalid operations give nan.
 
@@ -553,11 +566,12 @@ class Expression:
         if missing:
             raise TypeError(f"{self.key}: {self.text!r} needs the variables {missing}")
         env: dict[str, np.ndarray] = {}
+        dtype = _real_dtype(supplied.values())
         for name, value in supplied.items():
             if np.iscomplexobj(value):
                 raise TypeError(f"{self.key}: variable {name!r} must be real, got complex")
             try:
-                env[name] = np.asarray(value, dtype=np.float64)
+                env[name] = np.asarray(value, dtype=dtype)
             except (TypeError, ValueError) as exc:
                 raise TypeError(f"{self.key}: variable {name!r} is not numeric: {exc}") from None
         try:
@@ -567,7 +581,7 @@ class Expression:
             raise ValueError(f"{self.key}: argument shapes {shapes} do not broadcast") from None
         with np.errstate(all="ignore"):
             out = self._evaluate(env)
-        return np.array(np.broadcast_to(out, shape), dtype=np.float64)
+        return np.array(np.broadcast_to(out, shape), dtype=dtype)
 
     def to_source(self, module: str = "np") -> str:
         """Python source for the expression, re-emitted from the validated tree.

@@ -20,6 +20,12 @@ from ddism_lab.expressions import Expression, compile_expressions
 __all__ = ["PlantError", "PlantSpec", "Plant", "paper_plant_spec"]
 
 
+def _as_real(X) -> np.ndarray:
+    """``X`` as a float64 array, or as ``np.longdouble`` when it already is one."""
+    X = np.asarray(X)
+    return X if X.dtype == np.longdouble else np.asarray(X, dtype=float)
+
+
 class PlantError(ValueError):
     """A plant description is malformed (wrong sizes, bad expressions, bad bound)."""
 
@@ -179,14 +185,17 @@ class Plant:
         return self.spec.n_inputs
 
     def f(self, X: np.ndarray) -> np.ndarray:
-        """Drift ``f_i(x)`` for a batch ``X`` of shape ``(..., n)``; returns ``(..., n)``."""
-        X = np.asarray(X, dtype=float)
+        """Drift ``f_i(x)`` for a batch ``X`` of shape ``(..., n)``; returns ``(..., n)``.
+
+        Evaluated in ``np.longdouble`` when ``X`` is (``data.precision=extended``), else float64.
+        """
+        X = _as_real(X)
         cols = [X[..., k] for k in range(self.n_states)]
         return np.stack([e(*cols) for e in self._f], axis=-1)
 
     def gamma(self, X: np.ndarray, t: float | np.ndarray) -> np.ndarray:
         """Matched perturbation ``gamma_i(x, t)`` for a batch; returns ``(..., m)``."""
-        X = np.asarray(X, dtype=float)
+        X = _as_real(X)
         cols = [X[..., k] for k in range(self.n_states)]
         t = np.broadcast_to(np.asarray(t, dtype=float), X.shape[:-1])
         return np.stack([e(*cols, t) for e in self._gamma], axis=-1)

@@ -110,7 +110,7 @@ def test_bad_types_fail_at_composition_naming_the_key(override, key):
     "overrides, match",
     [
         (["data.T=-1"], r"data\.T must be >= 2"),
-        (["data.T=2"], r"data\.T=2 must exceed z_i=9"),
+        (["data.T=2", "design.max_rounds=3"], r"data\.T=2 must exceed z_i=9"),
         (["data.T=9", "design.max_rounds=1"], r"data\.T=9 must exceed z_i=9"),
         (["data.tau=0"], r"data\.tau must be > 0"),
         (["design.kappa=0"], r"design\.kappa must be > 0"),

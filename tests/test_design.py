@@ -269,6 +269,7 @@ def test_robust_variant_certifies_noisy_ring():
         "data.T=40",
         "data.x0_amplitude=1",
         "design.eq_tol=1e-6",
+        "ism.region=0",  # the precision screen models rounding, not measurement noise
         "sim.enabled=false",
         "parallel.progress=false",
     ]

@@ -62,7 +62,8 @@ def test_identical_on_a_local_dask_cluster():
 
 
 def test_infeasible_subsystem_inside_a_large_network():
-    s = _settings("topology.n_subsystems=3000", "design.max_rounds=3")
+    # ism.region=0: no precision screen, so subsystem 1234 is the only one sent back
+    s = _settings("topology.n_subsystems=3000", "design.max_rounds=3", "ism.region=0")
     net = build_network(s.plant, s.dictionary, s.topology)
     kappa = np.full(3000, s.kappa)
     kappa[1234] = 1e9  # cond(Phi) <= cond_cap cannot hold
@@ -113,6 +114,7 @@ def test_lost_shard_reported_per_subsystem(monkeypatch):
         "parallel=sequential",
         "parallel.shard_size=30",
         "design.max_rounds=1",
+        "ism.region=0",
     )
     net = build_network(s.plant, s.dictionary, s.topology)
     block, cert, _, extra = pl.design_network(net, s)

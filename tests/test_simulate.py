@@ -17,7 +17,7 @@ import pytest
 from ddism_lab.design.algorithm import DesignBlock
 from ddism_lab.dictionary import Dictionary
 from ddism_lab.network import Network
-from ddism_lab.plant import Plant, PlantSpec
+from ddism_lab.plant import PlantSpec
 from ddism_lab.recorders.base import SimChunk
 from ddism_lab.simulate import (
     SimConfigError,
@@ -43,7 +43,7 @@ PAPER = ("fully_connected", "ring", "binary_tree", "star", "line")
 
 
 @functools.cache
-def _design(experiment: str):
+def _design(experiment: str, *extra: str):
     from hydra import compose, initialize_config_dir
 
     from ddism_lab.pipeline import run
@@ -56,6 +56,7 @@ def _design(experiment: str):
                 "parallel.n_jobs=2",
                 "parallel.progress=false",
                 "sim=none",
+                *extra,
             ],
         )
     res = run(cfg)
@@ -66,7 +67,7 @@ def _design(experiment: str):
 @pytest.fixture(scope="session")
 def design():
     """``design("ring")`` -> RunResult of ``experiment=paper_ring`` (designed once)."""
-    return lambda name: _design(f"paper_{name}")
+    return lambda name, *extra: _design(f"paper_{name}", *extra)
 
 
 def _collect(chunks: list[SimChunk]) -> dict[str, np.ndarray]:
@@ -76,16 +77,6 @@ def _collect(chunks: list[SimChunk]) -> dict[str, np.ndarray]:
     for name in chunks[0].aggregates:
         out[name] = np.concatenate([c.aggregates[name] for c in chunks])
     return out
-
-
-def _exact_closed_loop(network: Network, block: DesignBlock) -> DesignBlock:
-    """The design with ``F_i = A + B K_i`` from the true plant (Lemma 1's ``Delta G = I``
-    holding exactly): isolates the simulator from the design's numerical residuals."""
-    X = np.random.default_rng(0).uniform(-3, 3, (400, network.n_states))
-    A = np.linalg.lstsq(network.dictionary.transform(X), Plant(network.plant).f(X), rcond=None)[0]
-    exact = copy.deepcopy(block)
-    exact.F = A.T[None] + np.asarray(network.plant.B)[None] @ block.K
-    return exact
 
 
 # ------------------------------------------------------------------ settings and errors
@@ -352,32 +343,38 @@ def test_paper_networks_with_ism(design, net, box):
     assert m["clf_bound_ok"], (m["clf_max_ratio"], m["clf_floor"])
     band = m["sigma_band"]
     assert band == pytest.approx(1e-4 * (20.1 + 20.0), rel=1e-3)  # dt |C B| (Theta + Gamma)
-    if m["max_abs_sigma_after_first_step"] > 1.01 * band:
-        # Lemma 3 needs sigma' = C B (u_ISM + gamma): the data-based closed loop F Z(x) of
-        # eq. transient_new must equal the true one. A residual of Delta G = I is multiplied
-        # by Z(x) (x1**2 = 2.5e11 at 5e5); beyond the margin eta the band cannot hold.
-        assert m["transient_mismatch_x0"] > m["ism_margin"], "band lost without a design cause"
-        pytest.xfail(
-            f"design residual: |C(f + B K Z - F Z)| = {m['transient_mismatch_x0']:.3g} at x(0) "
-            f"exceeds the ISM margin eta = {m['ism_margin']:.3g}; max|sigma| = "
-            f"{m['max_abs_sigma']:.3g} vs band {band:.3g}. Lemma 1's Delta G = I must hold to "
-            f"~{m['ism_margin'] / box**2:.0e} for this box (better-conditioned data)"
-        )
+    # Lemma 3 needs sigma' = C B (u_ISM + gamma): the data-based closed loop F Z(x) of eq.
+    # transient_new must equal the true one to within the margin eta where x1**2 = 2.5e11;
+    # the paper experiments screen their data for ism.region = 5e5 (extended precision)
+    assert m["transient_mismatch_x0"] < m["ism_margin"] / 2
+    assert m["max_abs_sigma_after_first_step"] <= 1.01 * band
 
 
 @pytest.mark.slow
 def test_fully_connected_from_5e5_converges_in_the_sliding_band(design):
-    """Figs. 4-5 with Lemma 1 holding exactly: band from the first step on, convergence."""
+    """Figs. 4-5 with the designed controllers: band from the first step on, convergence."""
     res = design("fully_connected")
-    block = _exact_closed_loop(res.network, res.block)
     r = simulate(
-        res.network, block, scenario="ism", x0=5e5, horizon=7.0, kappa=res.certificate.kappa
-    )
+        res.network, res.block, scenario="ism", x0=5e5, horizon=7.0, kappa=res.certificate.kappa,
+        decimate=100,
+    )  # fmt: skip
     m = r.metrics
     assert m["transient_mismatch_x0"] < m["ism_margin"]
     assert m["max_abs_sigma_after_first_step"] <= 1.01 * m["sigma_band"]
     assert m["clf_bound_ok"] and m["converged"] and m["final_norm_inf"] < 0.05
     assert m["V_final"] < 1e-15 * m["V0"]
+
+
+@pytest.mark.slow
+def test_float64_data_lose_the_band_from_5e5(design):
+    """Why the paper experiments use extended-precision data and screen for ism.region."""
+    res = design("ring", "data.precision=float64", "ism.region=0", "topology.n_subsystems=300")
+    r = simulate(
+        res.network, res.block, scenario="ism", x0=5e5, horizon=0.05, kappa=res.certificate.kappa
+    )
+    m = r.metrics
+    assert m["transient_mismatch_x0"] > m["ism_margin"]
+    assert m["max_abs_sigma_after_first_step"] > 2 * m["sigma_band"]
 
 
 @pytest.mark.slow

@@ -9,7 +9,7 @@ rank_tol: 1.0e-13          # relative singular-value threshold for rank(Delta_i)
 residual_tol: 1.0e-6       # data equations (Lemma 1) relative residual
 eq_tol: 1.0e-8             # a-posteriori equality residuals (bound the nonlinearity-cancellation error of K_i)
 max_iter: 200              # Clarabel iterations
-max_rounds: 3              # Algorithm 1 "collect again" rounds
+max_rounds: 5              # Algorithm 1 "collect again" rounds
 T_growth: 2.0              # T grows by this factor each round
 interface: direct          # direct (eliminated SDP assembled by hand, straight to Clarabel) | cvxpy (DPP-compiled)
 b_tol: 1.0e-6              # relative check of the B_i estimate (eq. lemma_B) against joint least squares

@@ -16,6 +16,7 @@ design:
 ism:
   c_rule: fixed
   C: [[1.0, 1.0]]
+  region: 5.0e+5             # the paper's largest initial box (Fig. 4): screen the data for it
 plant:
   gamma_bound: 20.0
 # the paper's reported values, for comparison in metrics.json and Table I

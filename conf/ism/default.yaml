@@ -3,3 +3,6 @@ c_rule: fixed              # fixed | pseudo_inverse | transpose
 C: [[1.0, 1.0]]            # the paper's C_i
 theta_margin: 0.005        # Theta_i = (1 + margin) * bound of eq. Theta (20.1 for Gamma = 20)
 boundary_layer: 0.0        # 0 = the paper's discontinuous law
+b_estimator: lemma         # lemma (eq. lemma_B, the paper) | joint (both trajectories, for noisy data)
+region: 0.0                # ISM operating box |x_ij| <= region: precision screen of the data (0 = off)
+region_safety: 5.0         # accept when the predicted sliding mismatch <= eta_i / region_safety

@@ -29,8 +29,8 @@ perturbation:
   allow_exceed: false      # amplitude > gamma_bound is an error unless true
 # Fig. 3 (u* only, from [-1, 1]) and the ISM run from [-5000, 5000] (the paper's Fig. 6 box).
 # The paper's Fig. 4 box [-5e5, 5e5] is in `sim=paper`: there x1^2 = 2.5e11 multiplies the
-# float64 rounding of the data (amplified by |G_i|) and, with the paper's T = 10, tau = 0.01, the
-# sliding variable leaves its band for most subsystems (see README, "Known limits").
+# rounding of the data, so the design must be screened for it (ism.region = 5e5, set by the
+# paper experiments, with data.precision = auto/extended; README, "Known limits").
 scenarios:
   - name: iss_only
     controller: iss_only

@@ -16,9 +16,20 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ddism_lab.design.compose import NetworkCertificate
-from ddism_lab.design.ism import ISMSettings, design_ism_batch
-from ddism_lab.design.iss import ISSSettings, check_data_batch, data_matrices, solve_iss_batch
-from ddism_lab.design.status import Status
+from ddism_lab.design.ism import (
+    ISMSettings,
+    design_ism_batch,
+    ism_margin_batch,
+    sliding_mismatch_bound,
+)
+from ddism_lab.design.iss import (
+    ISSSettings,
+    check_data_batch,
+    data_matrices,
+    refine_gains,
+    solve_iss_batch,
+)
+from ddism_lab.design.status import HINTS, Status
 from ddism_lab.design.verify import CHECKS, VerifySettings, verify_batch
 
 __all__ = ["DesignSettings", "DesignBlock", "design_dataset", "run_algorithm1", "STAGES"]
@@ -37,6 +48,8 @@ SCALARS = (
     "res_data",
     "res_data_bar",
     *CHECKS,
+    "ism_margin",
+    "mismatch_pred",
 )
 
 
@@ -47,7 +60,7 @@ class DesignSettings:
     iss: ISSSettings = field(default_factory=ISSSettings)
     ism: ISMSettings = field(default_factory=ISMSettings)
     verify: VerifySettings = field(default_factory=VerifySettings)
-    max_rounds: int = 3
+    max_rounds: int = 5
     T_growth: float = 2.0
 
 
@@ -180,8 +193,14 @@ def design_dataset(
     # step 3: Delta_i, bar Delta_i (eq. PD) and E = X+ - D W; richness and Lemma-1 checks
     t0 = time.perf_counter()
     with np.errstate(all="ignore"):
-        Delta, E = data_matrices(dictionary, dataset.X, dataset.Xdot, dataset.DW())
+        Delta_x, E_x = data_matrices(
+            dictionary, dataset.X, dataset.Xdot, dataset.DW(), keep_precision=True
+        )
         Deltabar, Ebar = data_matrices(dictionary, dataset.Xbar, dataset.Xdotbar, dataset.DWbar())
+    # extended-precision data (data.precision): float64 copies for the solvers, the originals
+    # for the refinement of G, K_i = U G and F_i = E G (see refine_gains)
+    extended = Delta_x.dtype != np.float64
+    Delta, E = Delta_x.astype(float, copy=False), E_x.astype(float, copy=False)
     st, msgs, diag = check_data_batch(Delta, Deltabar, dataset.U, E, Ebar, settings.iss)
     for k, v in diag.items():
         sc[k][:] = v
@@ -210,9 +229,17 @@ def design_dataset(
     if rows.size == 0:
         return block
     sc["alpha1"][rows], sc["alpha2"][rows] = iss.alpha1[sel], iss.alpha2[sel]
-    block.P[rows], block.K[rows] = iss.P[sel], iss.K[sel]
-    # (X+ - D W) G: the data-based closed loop (eq. lemma_closed), used by eq. transient_new
-    block.F[rows] = E[rows] @ iss.G[sel]
+    G, Y = iss.G[sel], iss.Y[sel]
+    Dv, Ev = Delta[rows], E[rows]
+    if extended:
+        Dv, Ev = Delta_x[rows], E_x[rows]
+        G = refine_gains(Dv, Ev, G, n)
+        Y = G[:, :, :n] @ iss.Phi[sel]  # G_1 = Y P
+    block.P[rows] = iss.P[sel]
+    # K = U G (proof of Theorem 2) and (X+ - D W) G, the data-based closed loop of eq.
+    # lemma_closed used by eq. transient_new: both from the same G, rounded once at the end
+    block.K[rows] = (dataset.U[rows] @ G).astype(float)
+    block.F[rows] = (Ev @ G).astype(float)
     # steps 8-11: Lemma 1 B_i, C_i, Theta_i (eq. Theta)
     t0 = time.perf_counter()
     ism = design_ism_batch(
@@ -230,11 +257,11 @@ def design_dataset(
     # a-posteriori verification with the returned numbers
     t0 = time.perf_counter()
     ok, vmsgs, checks = verify_batch(
-        Delta[rows],
-        E[rows],
+        Dv,
+        Ev,
         iss.Phi[sel],
-        iss.Y[sel],
-        iss.G[sel],
+        Y,
+        G,
         kappa[rows],
         mu[rows],
         ism,
@@ -250,6 +277,26 @@ def design_dataset(
             block.verified[r] = False
         elif not ok[j]:
             block.status[r], block.messages[r] = int(Status.VERIFICATION_FAILED), vmsgs[j]
+    # Lemma 3's margin eta_i and, over the operating box ism.region, the predicted mismatch of
+    # the data-based transient function (the data's rounding amplified by |G_i| and Z(x))
+    sc["ism_margin"][rows] = ism_margin_batch(ism.CB, ism.Theta, dataset.gamma_bound[rows])
+    region = settings.ism.region
+    if region > 0:
+        pred = sliding_mismatch_bound(
+            dictionary, Dv, Ev, G, block.F[rows], block.K[rows], ism.B_hat, ism.C, region
+        )
+        sc["mismatch_pred"][rows] = pred
+        limit = sc["ism_margin"][rows] / settings.ism.region_safety
+        for j in np.flatnonzero(block.verified[rows] & ~(pred <= limit)):
+            r = rows[j]
+            block.verified[r] = False
+            block.status[r] = int(Status.PRECISION_LIMITED)
+            block.messages[r] = (
+                f"predicted sliding mismatch {pred[j]:.3g} over |x| <= ism.region={region:g} "
+                f"exceeds eta_i / ism.region_safety = {limit[j]:.3g} (cond(Delta)="
+                f"{sc['cond_delta'][r]:.3g}, data precision {np.finfo(Ev.dtype).eps:.1e}); "
+                f"{HINTS[Status.PRECISION_LIMITED]}"
+            )
     return block
 
 
@@ -289,7 +336,8 @@ def run_algorithm1(
         Theorem 3 on the full block.
     T0 : int
         Samples in round 0. A subsystem collected again gets a new excitation; its ``T``
-        grows by ``T_growth`` when its data were not rich enough, and from the second
+        grows by ``T_growth`` when its data were not rich enough (or precision-limited for
+        ``ism.region``), and from the second
         repetition on in any case.
     settings : DesignSettings
     log : callable, optional
@@ -346,8 +394,12 @@ def run_algorithm1(
         if todo.size == 0:
             break
         # step 2 again: new excitation for everyone; a longer horizon where the data were not
-        # rich enough, and for everyone from the second repetition on
-        grow = (block.status[todo] == int(Status.DATA_NOT_RICH)) | (rnd >= 1)
+        # rich enough or too ill-conditioned for ism.region (|G_i| falls with T), and for
+        # everyone from the second repetition on
+        short = np.isin(
+            block.status[todo], [int(Status.DATA_NOT_RICH), int(Status.PRECISION_LIMITED)]
+        )
+        grow = short | (rnd >= 1)
         T_next[todo] = np.where(
             grow, np.ceil(block.T[todo] * settings.T_growth).astype(np.int64), block.T[todo]
         )

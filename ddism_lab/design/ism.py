@@ -25,7 +25,17 @@ import numpy as np
 
 from ddism_lab.design.status import HINTS, Status
 
-__all__ = ["ISMSettings", "ISMDesign", "estimate_B", "choose_C", "design_ism", "C_RULES"]
+__all__ = [
+    "ISMSettings",
+    "ISMDesign",
+    "estimate_B",
+    "choose_C",
+    "design_ism",
+    "C_RULES",
+    "sliding_mismatch_bound",
+    "ism_margin_batch",
+    "region_samples",
+]
 
 C_RULES = ("fixed", "pseudo_inverse", "transpose")
 
@@ -53,6 +63,13 @@ class ISMSettings:
         ``lemma``: eq. ``lemma_B`` (the paper), checked against the joint least squares of both
         trajectories; ``joint`` (beyond the paper, for noisy data): the joint least-squares
         estimate itself (both trajectories in one regression), the disagreement only reported.
+    region : float
+        Half-width of the box of states ``|x_ij| <= region`` from which the ISM must hold the
+        sliding band (the paper's ``5e5``); 0 switches the precision screen off. See
+        :func:`sliding_mismatch_bound`.
+    region_safety : float
+        The screen accepts a subsystem when its predicted mismatch is below
+        ``eta_i / region_safety`` (the prediction is a root-sum-square estimate, not a bound).
     """
 
     c_rule: str = "fixed"
@@ -60,8 +77,17 @@ class ISMSettings:
     theta_margin: float = 0.005
     boundary_layer: float = 0.0
     b_estimator: str = "lemma"
+    region: float = 0.0
+    region_safety: float = 5.0
 
     def __post_init__(self) -> None:
+        if not (np.isfinite(self.region) and self.region >= 0):
+            raise ISMSettingsError(
+                f"ism.region must be a finite number >= 0 (0 = no precision screen), "
+                f"got {self.region!r}"
+            )
+        if not (np.isfinite(self.region_safety) and self.region_safety >= 1):
+            raise ISMSettingsError(f"ism.region_safety must be >= 1, got {self.region_safety!r}")
         if self.b_estimator not in ("lemma", "joint"):
             raise ISMSettingsError(
                 f"ism.b_estimator={self.b_estimator!r}; choose one of ('lemma', 'joint')"
@@ -264,3 +290,76 @@ def design_ism(
         float(b.CB_min_eig[0]),
         float(b.res_Q[0]),
     )
+
+
+def region_samples(n: int, region: float, points: int = 200) -> np.ndarray:
+    """A deterministic grid on the box ``[-region, region]^n`` (corners included).
+
+    ``k = max(2, floor(points ** (1/n)))`` points per axis, capped at ``4096`` points in all
+    (corners first when the cap applies).
+    """
+    k = max(2, int(np.floor(points ** (1.0 / n) + 1e-9)))
+    if k**n > 4096:
+        k = 2
+    axes = [np.linspace(-region, region, k)] * n
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, n)
+    return grid[:4096]
+
+
+def ism_margin_batch(CB: np.ndarray, Theta: np.ndarray, gamma_bound: np.ndarray) -> np.ndarray:
+    """``eta_i = Theta_i lambda_min(sym C_i B_i) - Gamma_i ||C_i B_i||`` (proof of Lemma 3)."""
+    lam = np.linalg.eigvalsh(0.5 * (CB + np.swapaxes(CB, 1, 2)))[:, 0]
+    return Theta * lam - gamma_bound * np.linalg.norm(CB, 2, axis=(1, 2))
+
+
+def sliding_mismatch_bound(
+    dictionary,
+    Delta: np.ndarray,
+    E: np.ndarray,
+    G: np.ndarray,
+    F: np.ndarray,
+    K: np.ndarray,
+    B_hat: np.ndarray,
+    C: np.ndarray,
+    region: float,
+) -> np.ndarray:
+    """Predicted worst sliding-variable mismatch over ``|x| <= region``, from data only.
+
+    Lemma 3 needs ``sigma_i' = C_i B_i (u^ISM + gamma_i)``: the data-based closed loop
+    ``F_i Z(x) = E G Z(x)`` of eq. ``transient_new`` must equal the true one. With the data's
+    rounding ``E_true - E`` and the equality residual ``R = I - Delta G`` the difference is
+
+        ``delta_i(x) = C_i [(E_true - E) G + A_i R] Z(x)``.
+
+    The designer does not know ``E_true`` or ``A_i``, but it knows the data's precision
+    ``eps`` (``np.finfo(E.dtype).eps``), ``|E|``, ``G``, ``R`` and ``A_i ~ F_i - B_i K_i``. This
+    returns, maximised over :func:`region_samples`,
+
+        ``eps sqrt(sum_k ((|C_i| |E|)_k (G Z(x))_k)^2) + |C_i (F_i - B_i K_i) R Z(x)|``,
+
+    a root-sum-square estimate (rounding errors of different samples are independent). Measured
+    against the true mismatch on the paper's ring (300 subsystems, 5e5 box): median ratio 0.34,
+    95 % below 1.2, all below 4.3; hence the default ``ism.region_safety = 5``.
+
+    Returns
+    -------
+    ndarray, shape (S,)
+        ``inf`` where ``Z`` overflows on the box.
+    """
+    S, n, T = E.shape
+    if S == 0:
+        return np.zeros(0)
+    Xs = region_samples(n, region)
+    with np.errstate(all="ignore"):
+        Zs = np.asarray(dictionary.transform(Xs), float)  # (P, z)
+        eps = float(np.finfo(E.dtype).eps)
+        G64 = np.asarray(G, float)
+        GZ = np.einsum("stz,pz->spt", G64, Zs)  # (S, P, T)
+        CE = np.einsum("smn,snt->smt", np.abs(C), np.abs(np.asarray(E, float)))  # (S, m, T)
+        t1 = eps * np.sqrt(np.einsum("smt,spt->smp", CE**2, GZ**2))  # (S, m, P)
+        z = Delta.shape[1]
+        R = np.asarray(np.eye(z) - Delta @ G, float)  # (S, z, z), in the data's precision
+        CA = np.einsum("smn,snz->smz", C, F - B_hat @ K)
+        t2 = np.abs(np.einsum("smz,szk,pk->smp", CA, R, Zs))
+        pred = np.linalg.norm(t1 + t2, axis=1).max(axis=1)
+    return np.where(np.isfinite(pred), pred, np.inf)

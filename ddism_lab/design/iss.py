@@ -49,6 +49,7 @@ __all__ = [
     "data_matrices",
     "check_data",
     "solve_g2",
+    "refine_gains",
     "design_iss_certificate",
     "FORMULATIONS",
     "OBJECTIVES",
@@ -265,13 +266,76 @@ def get_problem(settings: ISSSettings, n: int, z: int, T: int) -> ISSProblem:
     return prob
 
 
-def data_matrices(dictionary, X: np.ndarray, Xdot: np.ndarray, DW: np.ndarray):
+def data_matrices(
+    dictionary, X: np.ndarray, Xdot: np.ndarray, DW: np.ndarray, *, keep_precision: bool = False
+):
     """``Delta = Z(X)`` (z x T, eq. ``PD``) and ``E = X^+ - D W`` (n x T) for a batch.
 
-    Accepts a shard: ``X`` (S, n, T) gives ``Delta`` (S, z, T) and ``E`` (S, n, T).
+    Accepts a shard: ``X`` (S, n, T) gives ``Delta`` (S, z, T) and ``E`` (S, n, T). With
+    extended-precision derivative samples (``Xdot`` in ``np.longdouble``, ``data.precision``)
+    both are formed in ``np.longdouble`` and returned so if ``keep_precision``, else as float64.
     """
-    Delta = np.swapaxes(dictionary.transform(np.swapaxes(X, -1, -2)), -1, -2)
-    return Delta, Xdot - DW
+    dt = np.result_type(Xdot.dtype, np.float64)
+    Delta = np.swapaxes(dictionary.transform(np.swapaxes(X.astype(dt, copy=False), -1, -2)), -1, -2)
+    E = Xdot - DW
+    if not keep_precision:
+        Delta, E = Delta.astype(float, copy=False), E.astype(float, copy=False)
+    return Delta, E
+
+
+def refine_gains(
+    Delta: np.ndarray, E: np.ndarray, G: np.ndarray, n: int, iterations: int = 2
+) -> np.ndarray:
+    """Iterative refinement of ``G = [G_1, G_2]`` in the precision of ``Delta`` and ``E``.
+
+    The SDP and the pseudo-inverses run in float64; this pushes the equalities the controller
+    relies on down to the data's own rounding (``np.longdouble`` data, ``data.precision``):
+
+    - ``Delta G_1 = [I; 0]`` (``G_1 = Y P`` with eq. ``thm3``, ``Delta Y = [Phi; 0]``),
+    - ``Delta G_2 = [0; I]`` and ``E G_2 = 0`` (eqs. ``thm1``, ``thm2``: the cancellation).
+
+    Each step adds the float64 least-squares correction of the residual computed in the data's
+    precision, so the residuals fall from ~1e-16 ``|Delta||G|`` to ~1e-19 ``|Delta||G|``. Lemma 1's
+    closed loop ``A + B K = E G + A (I - Delta G)`` then equals the data-based ``F = E G`` of eq.
+    ``transient_new`` to that precision, which is what the sliding variable needs when ``Z(x)``
+    is huge (``x1**2 = 2.5e11`` from the paper's ``[-5e5, 5e5]``). Changes of ``G_1`` are
+    ~1e-16 relative: the LMI (verified afterwards with the refined numbers) keeps its margin.
+
+    Parameters
+    ----------
+    Delta : ndarray, shape (S, z, T)
+    E : ndarray, shape (S, n, T)
+    G : ndarray, shape (S, T, z)
+        Float64 gains from :func:`solve_iss_batch`.
+    n : int
+        States (the linear block of ``Z``).
+    iterations : int
+        Refinement steps (two reach the data's rounding).
+
+    Returns
+    -------
+    ndarray, shape (S, T, z), in the dtype of ``Delta``
+    """
+    dt = np.result_type(Delta.dtype, np.float64)
+    S, z, T = Delta.shape
+    G = np.array(G, dtype=dt)
+    if S == 0:
+        return G
+    A = np.concatenate([Delta, E.astype(dt, copy=False)], axis=1)  # (S, z + n, T)
+    A64 = A.astype(float)
+    scale = 1.0 / np.maximum(np.linalg.norm(A64, axis=2, keepdims=True), 1e-300)
+    pinvA = np.linalg.pinv(A64 * scale, rcond=1e-15)  # (S, T, z + n): G_2 columns
+    pinvD = np.linalg.pinv(A64[:, :z], rcond=1e-15)  # (S, T, z): G_1 columns (E G_1 is free)
+    J2 = np.zeros((z + n, z - n), dt)
+    J2[n:z] = np.eye(z - n)
+    J1 = np.zeros((z, n), dt)
+    J1[:n] = np.eye(n)
+    for _ in range(iterations):
+        R2 = (J2 - A @ G[:, :, n:]) * scale
+        G[:, :, n:] += pinvA @ R2.astype(float)
+        R1 = J1 - Delta @ G[:, :, :n]
+        G[:, :, :n] += pinvD @ R1.astype(float)
+    return G
 
 
 def _row_rel(res: np.ndarray, ref: np.ndarray) -> np.ndarray:

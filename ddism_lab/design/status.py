@@ -20,6 +20,7 @@ class Status(IntEnum):
     ISM_FAILED = 7
     WORKER_LOST = 8
     NOT_RUN = 9
+    PRECISION_LIMITED = 10
 
     @property
     def label(self) -> str:
@@ -42,4 +43,7 @@ HINTS = {
     Status.ISM_FAILED: "C_i B_i is not positive definite; use ism.c_rule=pseudo_inverse",
     Status.WORKER_LOST: "the worker process running this shard died; rerun or lower parallel.n_jobs",
     Status.NOT_RUN: "not designed",
+    Status.PRECISION_LIMITED: "the data's rounding, amplified by |G_i| and by Z(x) over the "
+    "operating box ism.region, would push the sliding variable out of its band (Lemma 3); "
+    "collect again (a longer data.T lowers |G_i|), use data.precision=extended, or lower ism.region",
 }

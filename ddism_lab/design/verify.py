@@ -84,7 +84,8 @@ def verify_batch(
     checks["phi_min_eig"][w] = np.linalg.eigvalsh(Ph)[:, 0]
     EY = Ee @ Yw
     L = EY + np.swapaxes(EY, 1, 2) + mu[w, None, None] * I + kappa[w, None, None] * Ph
-    checks["lmi_max_eig"][w] = np.linalg.eigvalsh(0.5 * (L + np.swapaxes(L, 1, 2)))[:, -1]
+    L = np.asarray(0.5 * (L + np.swapaxes(L, 1, 2)), float)  # longdouble data: eig in float64
+    checks["lmi_max_eig"][w] = np.linalg.eigvalsh(L)[:, -1]
     J = np.concatenate([np.zeros((n, z - n)), np.eye(z - n)])
     checks["res_thm1"][w] = np.abs(Ee @ G2).reshape(w.size, -1).max(axis=1, initial=0.0)
     checks["res_thm2"][w] = np.abs(De @ G2 - J).reshape(w.size, -1).max(axis=1, initial=0.0)
