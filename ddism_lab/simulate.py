@@ -52,8 +52,8 @@ Engines
 ``engine="numba"`` generates one fused loop over the subsystems per step (coupling, plant,
 dictionary, controller, transient function, perturbation and the recorded aggregates) from the
 validated expressions' :meth:`~ddism_lab.expressions.Expression.to_source` ``(module="math")``
-output (with common sub-expressions shared between plant and dictionary); config text is never
-evaluated. The generated module is written to a cache directory (``$DDISM_LAB_KERNEL_CACHE`` or
+output (with common sub-expressions shared between plant and dictionary; ``sin``/``cos`` of
+``|x| <= pi/4`` inline, within an ulp of libm); config text is never evaluated. The generated module is written to a cache directory (``$DDISM_LAB_KERNEL_CACHE`` or
 ``~/.cache/ddism_lab/kernels``) and compiled with numba's on-disk cache, so every process compiles
 a given (plant, dictionary) kernel once. ``engine="numpy"`` is the plain vectorised reference
 (one numpy step at a time) with the same discrete-time algorithm.
@@ -664,6 +664,37 @@ def _uniform(key, i, c, q):
     return float(h >> _SH11) * 1.1102230246251565e-16
 """
 
+# sin/cos of |x| <= pi/4 inline: the kernels of fdlibm/musl (__sin, __cos; < 1 ulp, so within an
+# ulp of libm), libm otherwise. On the paper's plant this saves the sincos call of cos(x1 x2) and
+# sin(x1 x2) for every subsystem and step once |x1 x2| <= pi/4 (about 15% of a ring step). The
+# inline log of fdlibm needs a division and was not faster than libm's; exp/log stay libm calls.
+_FAST_TRIG_SOURCE = """
+@njit(cache=True, error_model="numpy", inline="always")
+def _fast_sin(x):
+    if abs(x) <= 0.7853981633974483:
+        z = x * x
+        w = z * z
+        r = 8.33333333332248946124e-03 + z * (-1.98412698298579493134e-04
+            + z * 2.75573137070700676789e-06) + z * w * (-2.50507602534068634195e-08
+            + z * 1.58969099521155010221e-10)
+        return x + z * x * (-1.66666666666666324348e-01 + z * r)
+    return math.sin(x)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _fast_cos(x):
+    if abs(x) <= 0.7853981633974483:
+        z = x * x
+        w = z * z
+        r = z * (4.16666666666666019037e-02 + z * (-1.38888888888741095749e-03
+            + z * 2.48015872894767294178e-05)) + w * w * (-2.75573143513906633035e-07
+            + z * (2.08757232129817482790e-09 + z * -1.13596475577881948265e-11))
+        hz = 0.5 * z
+        w = 1.0 - hz
+        return w + (((1.0 - w) - hz) + z * r)
+    return math.cos(x)
+"""
+
 
 def draw_initial_states(
     n_subsystems: int, n_states: int, box: float | Sequence[float], *, seed: int, draw: int = 0
@@ -731,6 +762,26 @@ class _Square(ast.NodeTransformer):
         return node
 
 
+class _FastTrig(ast.NodeTransformer):
+    """``math.sin``/``math.cos`` -> the inline ``_fast_sin``/``_fast_cos`` of the generated
+    module (``_FAST_TRIG_SOURCE``: fdlibm's kernels for ``|x| <= pi/4``, libm beyond)."""
+
+    def visit_Call(self, node: ast.Call) -> ast.AST:
+        node = self.generic_visit(node)  # type: ignore[assignment]
+        f = node.func
+        if (
+            isinstance(f, ast.Attribute)
+            and isinstance(f.value, ast.Name)
+            and f.value.id == "math"
+            and f.attr in ("sin", "cos")
+            and len(node.args) == 1
+        ):
+            return ast.Call(
+                func=ast.Name(id=f"_fast_{f.attr}", ctx=ast.Load()), args=node.args, keywords=[]
+            )
+        return node
+
+
 class _Hoist(ast.NodeTransformer):
     """Replace repeated sub-expressions by temporaries (common-subexpression elimination)."""
 
@@ -752,8 +803,11 @@ class _Hoist(ast.NodeTransformer):
     visit_Call = visit_BinOp = visit_UnaryOp = _hoist
 
 
-def _cse(targets: Sequence[tuple[str, str]], prefix: str) -> list[str]:
+def _cse(targets: Sequence[tuple[str, str]], prefix: str, *, fast_trig: bool = False) -> list[str]:
     """Straight-line code assigning each ``(name, math-source)`` with shared temporaries.
+
+    ``fast_trig`` calls the generated module's inline ``_fast_sin``/``_fast_cos`` instead of
+    ``math.sin``/``math.cos`` (see ``_FAST_TRIG_SOURCE``).
 
     Examples
     --------
@@ -768,7 +822,10 @@ def _cse(targets: Sequence[tuple[str, str]], prefix: str) -> list[str]:
     trees = []
     for _, src in targets:
         tree = ast.parse(src, mode="eval").body
-        trees.append(ast.fix_missing_locations(_Square().visit(tree)))
+        tree = _Square().visit(tree)
+        if fast_trig:
+            tree = _FastTrig().visit(tree)
+        trees.append(ast.fix_missing_locations(tree))
     counts: dict[str, int] = {}
     for tree in trees:
         for node in ast.walk(tree):
@@ -842,7 +899,7 @@ class _KernelSpec:
         return off
 
 
-_KERNEL_VERSION = "5"
+_KERNEL_VERSION = "6"
 
 
 class _Emitter:
@@ -922,7 +979,7 @@ def _gen_plant_block(e: _Emitter, sp: _KernelSpec, *, with_dict: bool, tag: str)
         targets += [(f"_z{n + k}", s) for k, s in enumerate(sp.dict_src)]
     if sp.gamma_mode == "local":
         targets += [(f"_gp{c}", s) for c, s in enumerate(sp.gamma_src)]
-    e(*_cse(targets, f"_t{tag}_"))
+    e(*_cse(targets, f"_t{tag}_", fast_trig=True))
     if with_dict:
         for a in range(n):
             e(f"_z{a} = x{a + 1}")
@@ -1297,6 +1354,7 @@ def _generate_module_source(sp: _KernelSpec) -> str:
         "",
     )
     e(*_RNG_SOURCE.splitlines())
+    e(*_FAST_TRIG_SOURCE.splitlines())
     e("", *_helpers_source().splitlines(), "")
     for name, rk4 in (("advance_euler", False), ("advance_rk4", True)):
         for suffix in ("", "_par"):

@@ -187,6 +187,31 @@ def test_counter_based_streams_match_the_kernel_and_ignore_chunking():
     assert np.abs(big).max() <= 5e5 and abs(big.mean()) < 2e4
 
 
+def test_inline_trig_of_the_kernel_is_within_an_ulp_of_libm():
+    """The generated kernels evaluate sin/cos of |x| <= pi/4 inline (fdlibm's kernels)."""
+    spec = _KernelSpec.build(
+        PlantSpec(("x2", "-sin(x1)"), ((0.0,), (1.0,)), ("0",), 1.0), Dictionary(2, []), np.eye(2)
+    )
+    kernel = _load_kernel_module(spec)
+    rng = np.random.default_rng(0)
+    xs = np.concatenate(
+        [
+            rng.uniform(-0.8, 0.8, 4000),
+            rng.choice([-1.0, 1.0], 2000) * 10.0 ** rng.uniform(-320, 0, 2000),
+            [0.0, -0.0, math.pi / 4, -math.pi / 4, 0.7853981633974484, 1e300, math.inf, math.nan],
+        ]
+    )
+    for fast, ref in ((kernel._fast_sin, math.sin), (kernel._fast_cos, math.cos)):
+        got = np.array([fast(v) for v in xs])
+        want = np.array([ref(v) if math.isfinite(v) else math.nan for v in xs])
+        assert np.array_equal(np.isnan(got), np.isnan(want))
+        ok = ~np.isnan(want)
+        assert np.all(np.abs(got[ok] - want[ok]) <= np.spacing(np.abs(want[ok]))), fast
+        beyond = np.abs(xs) > math.pi / 4
+        assert np.array_equal(got[beyond & ok], want[beyond & ok])  # libm there
+    assert "_fast_sin(" in _generate_module_source(spec)
+
+
 def test_same_seed_same_trajectories(design):
     res = design("ring")
     runs = []
