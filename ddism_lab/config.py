@@ -127,6 +127,7 @@ class DesignConf:
     interface: str = "direct"
     tune_kappa: bool = False
     robust: bool = False
+    gain_weight: float = 0.0
     tune_samples: int = 8
 
 
@@ -168,7 +169,8 @@ class RootConf:
 
     ``plant``, ``dictionary``, ``sim`` and ``logger`` are open (their keys depend on the chosen
     option and are checked by their own builders); ``resume=true`` makes a relaunched sweep
-    skip jobs whose artefacts are complete.
+    skip jobs whose artefacts are complete. ``classes`` (with ``coupling_patterns``) makes
+    the network heterogeneous (:mod:`ddism_lab.mixed`).
     """
 
     seed: int = 0
@@ -185,6 +187,10 @@ class RootConf:
     logger: Any = None
     parallel: ParallelConf = field(default_factory=ParallelConf)
     paths: PathsConf = field(default_factory=PathsConf)
+    # heterogeneous networks (beyond the paper, ddism_lab.mixed): a list of subsystem classes,
+    # each with its own plant, dictionary, members and data/design/ism overrides
+    classes: Any = None
+    coupling_patterns: Any = None
 
 
 def register_configs() -> None:
@@ -444,6 +450,7 @@ def validate_config(cfg: Any) -> RunSettings:
             max_iter=_num(design, "max_iter", "design", integer=True, minimum=1, default=200),
             interface=str(design.get("interface", "cvxpy")),
             robust=bool(design.get("robust", False)),
+            gain_weight=_num(design, "gain_weight", "design", minimum=0, default=0.0),
         )
         C = ism.get("C")
         ism_kw: dict[str, Any] = {}

@@ -295,9 +295,13 @@ def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
     -------
     RunResult
     """
-    settings = validate_config(cfg)
     plain = to_plain(cfg)
     out = Path(out_dir) if out_dir is not None else _output_dir(cfg)
+    if plain.get("classes"):  # heterogeneous network (beyond the paper)
+        from ddism_lab.mixed import run_mixed
+
+        return run_mixed(plain, out)  # type: ignore[return-value]
+    settings = validate_config(cfg)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         _write_config(out / "config.yaml", plain)
@@ -460,6 +464,8 @@ def failure_reason(result: RunResult) -> str | None:
     if result.certificate.certified:
         return None
     m = result.metrics
+    if m["n_failed"] and "first_failure" in m:
+        return f"{m['n_failed']}/{m['N']} subsystem(s) not certified {m['failures']}; first: {m['first_failure']}"
     if m["n_failed"]:
         first = next(
             (

@@ -13,3 +13,4 @@ max_rounds: 5              # Algorithm 1 "collect again" rounds
 T_growth: 2.0              # T grows by this factor each round
 interface: direct          # direct (eliminated SDP assembled by hand, straight to Clarabel) | cvxpy (DPP-compiled)
 b_tol: 1.0e-6              # relative check of the B_i estimate (eq. lemma_B) against joint least squares
+gain_weight: 0.0           # beyond the paper: > 0 adds gain_weight * beta, K_1 Phi K_1' <= beta I (bounded gains; multi-input)

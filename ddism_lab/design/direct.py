@@ -4,8 +4,12 @@ Same problem as :class:`ddism_lab.design.iss.ISSProblem` with ``formulation="eli
 (variables ``Phi`` (symmetric), ``Gamma`` ((T - z) x n) and ``t``; constraints
 ``-(M1 Phi + Phi M1' + M2 Gamma + Gamma' M2' + kappa Phi + (mu + eps) I) >= 0`` (thm4),
 ``Phi >= eps I`` and, for ``max_alpha1``, ``t I >= Phi >= (t / cond_cap) I``), without cvxpy's
-per-solve canonicalisation overhead. Clarabel's PSD triangle cone takes the upper triangle in
-column-major order with off-diagonal entries scaled by sqrt(2).
+per-solve canonicalisation overhead. With ``gain_weight > 0`` (beyond the paper) one more
+variable ``beta`` and the block ``[[beta I_m, W], [W', Phi]] >= 0`` with ``W = U Y = Q1 Phi +
+Q2 Gamma`` bound the linear gain ``K_1 = W P``: ``K_1 Phi K_1' <= beta I``, and
+``gain_weight * beta`` is added to the objective (see ``ISSSettings.gain_weight``).
+Clarabel's PSD triangle cone takes the upper triangle in column-major order with off-diagonal
+entries scaled by sqrt(2).
 """
 
 from __future__ import annotations
@@ -66,30 +70,53 @@ def _settings(max_iter: int) -> clarabel.DefaultSettings:
 
 
 @lru_cache(maxsize=32)
-def _structure(n: int, r: int, objective: str):
+def _structure(n: int, r: int, objective: str, m: int = 0):
     """Constant parts of the conic problem for a shape.
 
     Returns the dense template of ``A`` (data-independent blocks filled), the linear maps
     from ``vec(M1)`` and ``vec(M2)`` to the thm4 block, ``q``, the cones, the CSC pattern
-    and ``svec(I)``.
+    and ``svec(I)``. ``m > 0`` adds the gain block (variable ``beta`` last).
     """
     Eb = _bases(n)
     kphi = Eb.shape[0]
-    nv = kphi + r * n + 1
+    nv = kphi + r * n + 1 + (1 if m else 0)
     d = kphi
     sI = svec(np.eye(n))
     sE = svec(Eb).T  # (d, kphi)
     n_blocks = 4 if objective == "max_alpha1" else 2
-    rows = n_blocks * d + (0 if objective == "max_alpha1" else 1)
+    rows0 = n_blocks * d + (0 if objective == "max_alpha1" else 1)
+    dg = (m + n) * (m + n + 1) // 2 if m else 0
+    rows = rows0 + dg
+    t_col = kphi + r * n
     A = np.zeros((rows, nv))
     A[:d, :kphi] = 0.0  # thm4 block: data-dependent
     A[d : 2 * d, :kphi] = -sE  # Phi - eps I in PSD
     if objective == "max_alpha1":
         A[2 * d : 3 * d, :kphi] = sE  # t I - Phi in PSD
-        A[2 * d : 3 * d, -1] = -sI
+        A[2 * d : 3 * d, t_col] = -sI
         A[3 * d : 4 * d, :kphi] = -sE  # Phi - (t / cap) I in PSD (t column set per solve)
     else:
-        A[-1, -1] = 1.0  # feasibility: t pinned to 0 by a zero cone
+        A[rows0 - 1, t_col] = 1.0  # feasibility: t pinned to 0 by a zero cone
+    gain = None
+    if m:
+        # [[beta I_m, W], [W', Phi]] in PSD: the beta and Phi parts are constant; the W part
+        # (rows a < m, columns m + c) is data-dependent and filled by assemble_batch
+        gr, gc, gw = _triu(m + n)
+        g_rows = rows0 + np.arange(dg)
+        for k in range(dg):
+            a, c = gr[k], gc[k]
+            if c < m:
+                if a == c:
+                    A[g_rows[k], -1] = -1.0
+            elif a >= m:
+                A[g_rows[k], :kphi] = -gw[k] * Eb[:, a - m, c - m]
+        w_sel = np.flatnonzero((gr < m) & (gc >= m))
+        gain = {
+            "rows": g_rows[w_sel],
+            "a": gr[w_sel],
+            "c": gc[w_sel] - m,
+            "w": gw[w_sel],
+        }
     # thm4 block is linear in M1 (through M1 E_k + E_k M1') and in M2 (through
     # M2 e_p e_q' + e_q e_p' M2'): precompute the maps vec(M) -> block entries
     T1 = np.zeros((d, kphi, n * n))
@@ -110,10 +137,12 @@ def _structure(n: int, r: int, objective: str):
                 T2[:, p * n + qq, a * r + p] = svec(L)
     q = np.zeros(nv)
     if objective == "max_alpha1":
-        q[-1] = 1.0
+        q[t_col] = 1.0
     cones = [clarabel.PSDTriangleConeT(n) for _ in range(n_blocks)]
     if objective != "max_alpha1":
         cones.append(clarabel.ZeroConeT(1))
+    if m:
+        cones.append(clarabel.PSDTriangleConeT(m + n))
     indices = np.tile(np.arange(rows, dtype=np.int64), nv)
     indptr = np.arange(0, rows * nv + 1, rows, dtype=np.int64)
     P = sp.csc_matrix((nv, nv))
@@ -136,6 +165,9 @@ def _structure(n: int, r: int, objective: str):
         "d": d,
         "rows": rows,
         "nv": nv,
+        "t_col": t_col,
+        "gain": gain,
+        "Eb": Eb,
     }
 
 
@@ -148,11 +180,17 @@ def assemble_batch(
     lmi_margin: float,
     cond_cap: float,
     objective: str,
+    Q1: np.ndarray | None = None,
+    Q2: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Conic data ``A`` (S, rows, nv) and ``b`` (S, rows) for a stack of subsystems."""
+    """Conic data ``A`` (S, rows, nv) and ``b`` (S, rows) for a stack of subsystems.
+
+    ``Q1`` (S, m, n) and ``Q2`` (S, m, r), with ``U Y = Q1 Phi + Q2 Gamma``, add the gain block.
+    """
     S, n, _ = M1.shape
     r = M2.shape[2]
-    st = _structure(n, r, objective)
+    m = 0 if Q1 is None else Q1.shape[1]
+    st = _structure(n, r, objective, m)
     d, kphi = st["d"], st["kphi"]
     A = np.broadcast_to(st["A"], (S, *st["A"].shape)).copy()
     A[:, :d, :kphi] = (
@@ -162,7 +200,14 @@ def assemble_batch(
     if r:
         A[:, :d, kphi : kphi + r * n] = np.einsum("dkj,sj->sdk", st["T2"], M2.reshape(S, -1))
     if objective == "max_alpha1":
-        A[:, 3 * d : 4 * d, -1] = st["sI"] / float(cond_cap)
+        A[:, 3 * d : 4 * d, st["t_col"]] = st["sI"] / float(cond_cap)
+    if m:
+        g = st["gain"]
+        # W[a, c] = sum_k (Q1 E_k)[a, c] phi_k + sum_p Q2[a, p] Gamma[p, c]
+        Q1E = np.einsum("sab,kbc->sack", Q1, st["Eb"])  # (S, m, n, kphi)
+        A[:, g["rows"], :kphi] = -g["w"][None, :, None] * Q1E[:, g["a"], g["c"], :]
+        for p in range(r):
+            A[:, g["rows"], kphi + p * n + g["c"]] = -g["w"][None, :] * Q2[:, g["a"], p]
     b = np.zeros((S, st["rows"]))
     eps = float(lmi_margin)
     b[:, :d] = -(np.asarray(mu, float)[:, None] + eps) * st["sI"]
@@ -180,13 +225,25 @@ _LABELS = {
 
 
 def solve_assembled(
-    A: np.ndarray, b: np.ndarray, n: int, r: int, objective: str, max_iter: int = 200
+    A: np.ndarray,
+    b: np.ndarray,
+    n: int,
+    r: int,
+    objective: str,
+    max_iter: int = 200,
+    *,
+    m: int = 0,
+    gain_weight: float = 0.0,
 ) -> tuple[str, np.ndarray | None, np.ndarray | None]:
     """Solve one assembled problem; returns ``(status, Phi, Gamma)``."""
-    st = _structure(n, r, objective)
+    st = _structure(n, r, objective, m)
     Acsc = st["Acsc"]
     Acsc.data[:] = A.ravel(order="F")
-    solver = clarabel.DefaultSolver(st["P"], st["q"], Acsc, b, st["cones"], _settings(max_iter))
+    q = st["q"]
+    if m:
+        q = q.copy()
+        q[-1] = float(gain_weight)
+    solver = clarabel.DefaultSolver(st["P"], q, Acsc, b, st["cones"], _settings(max_iter))
     sol = solver.solve()
     label = _LABELS.get(str(sol.status), str(sol.status).lower())
     if label != "optimal":

@@ -91,6 +91,13 @@ class ISSSettings:
         ``cvxpy``: the DPP-compiled cvxpy problem; ``direct``: the same eliminated problem
         assembled in conic form by hand and passed straight to Clarabel (no cvxpy overhead;
         eliminated formulation only).
+    gain_weight : float
+        Beyond the paper: ``> 0`` adds ``gain_weight * beta`` to the objective with the LMI
+        ``[[beta I_m, U Y], [(U Y)', Phi]] >= 0``, i.e. ``K_1 Phi K_1' <= beta I`` for the linear
+        gain ``K_1 = U Y P`` (Schur complement; ``U Y`` is affine in ``Phi`` and the null-space
+        coordinates). ``max_alpha1`` alone leaves the skew part of the closed loop free; with
+        ``m_i >= 2`` that gave gains of 1e4 and poles near ``-17 +- 3000j`` on a 3-state,
+        2-input ring, which this bounds. ``design.interface=direct`` only; 0 is the paper's SDP.
     """
 
     formulation: str = "eliminated"
@@ -102,8 +109,15 @@ class ISSSettings:
     max_iter: int = 200
     interface: str = "cvxpy"
     robust: bool = False
+    gain_weight: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (np.isfinite(self.gain_weight) and self.gain_weight >= 0):
+            raise ISSSettingsError(f"design.gain_weight must be >= 0, got {self.gain_weight!r}")
+        if self.gain_weight > 0 and self.interface != "direct":
+            raise ISSSettingsError(
+                "design.gain_weight > 0 needs design.interface=direct (the hand-assembled SDP)"
+            )
         if self.interface not in INTERFACES:
             raise ISSSettingsError(
                 f"design.interface={self.interface!r}; choose one of {INTERFACES}"
@@ -562,7 +576,17 @@ def solve_iss_batch(
         G2, _ = solve_g2(Delta, E, n)
     T_eff = z + M2s.shape[2] if settings.formulation == "eliminated" else T
     prob = get_problem(settings, n, z, T_eff) if settings.interface == "cvxpy" else None
+    gain = settings.gain_weight > 0 and settings.interface == "direct"
     if settings.interface == "direct":
+        Q1 = Q2 = None
+        if gain:  # U Y = U Delta^+[Phi; 0] + U N Gamma (with Gamma's column scaling)
+            Q1, Q2 = U @ Dpn, (U @ Nul) / nscale[:, None, :]
+            # the block is scaled to unit size (beta' = beta / g^2, weight * g^2): the raw U Y
+            # can be 1e4 times Phi, which stalls the interior-point method
+            gscale = np.maximum(
+                np.linalg.norm(np.concatenate([Q1, Q2], axis=2), 2, axis=(1, 2)), 1e-300
+            )
+            Q1, Q2 = Q1 / gscale[:, None, None], Q2 / gscale[:, None, None]
         A_all, b_all = assemble_batch(
             M1,
             M2s,
@@ -571,6 +595,8 @@ def solve_iss_batch(
             lmi_margin=settings.lmi_margin,
             cond_cap=settings.cond_cap,
             objective=settings.objective,
+            Q1=Q1,
+            Q2=Q2,
         )
     t_setup = (time.perf_counter() - t0) / S
     Gam = np.zeros((S, Nul.shape[2] if settings.formulation == "eliminated" else T - z, n))
@@ -583,7 +609,14 @@ def solve_iss_batch(
                 )
             elif settings.interface == "direct":
                 status, Phi_r, Gam_r = solve_assembled(
-                    A_all[r], b_all[r], n, M2s.shape[2], settings.objective, settings.max_iter
+                    A_all[r],
+                    b_all[r],
+                    n,
+                    M2s.shape[2],
+                    settings.objective,
+                    settings.max_iter,
+                    m=m if gain else 0,
+                    gain_weight=settings.gain_weight if gain else 0.0,
                 )
                 sol = {"Phi": Phi_r, "Gamma": Gam_r}
             else:
