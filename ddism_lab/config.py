@@ -142,6 +142,7 @@ class ISMConf:
     b_estimator: str = "lemma"
     region: float = 0.0
     region_safety: float = 5.0
+    theta_rule: str = "paper"
 
 
 @dataclass
@@ -463,6 +464,7 @@ def validate_config(cfg: Any) -> RunSettings:
             b_estimator=str(ism.get("b_estimator", "lemma")),
             region=_num(ism, "region", "ism", minimum=0, default=0.0),
             region_safety=_num(ism, "region_safety", "ism", minimum=1, default=5.0),
+            theta_rule=str(ism.get("theta_rule", "paper")),
             **ism_kw,
         )
     except ConfigError:

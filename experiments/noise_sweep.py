@@ -9,6 +9,10 @@ the table reports: the fraction of subsystems verified, whether the network is c
 kappa and min alpha1, and -- a simulator-side diagnostic the designer cannot compute -- the
 largest error of the nonlinearity cancellation |K2 - K2_true| (true K2 = [-1,-1,0,0,-1,0,-1]).
 The certificate is only as good as that error allows: it is a statement about the measured data.
+The ``robust+theta`` variant adds ``ism.region=1 ism.theta_rule=robust``: the sliding mismatch
+over ``|x| <= 1`` predicted from the noise level of the data is carried into ``Theta_i``
+(``Theta_max`` column), which is how that error enters the ISM guarantee. The other variants run
+without the precision screen (``ism.region=0``), so their columns describe the ISS certificate.
 
 Usage::
 
@@ -35,15 +39,19 @@ def main() -> int:
     from ddism_lab.pipeline import run
 
     rows = []
-    variants = [("plain", e) for e in ("exact", "forward", "savgol")] + [("robust", "exact")]
+    variants = [("plain", e) for e in ("exact", "forward", "savgol")]
+    variants += [("robust", "exact"), ("robust+theta", "exact")]
     for variant, estimator in variants:
         for sigma in (0.0, 1e-8, 1e-7, 1e-6, 1e-4, 1e-2):
             tol = max(1e-8, 100 * sigma)
-            extra = (
-                ["design.robust=true", "ism.b_estimator=joint", "data.x0_amplitude=1"]
-                if variant == "robust"
-                else []
-            )
+            extra = ["ism.region=0"]
+            if variant.startswith("robust"):
+                extra = ["design.robust=true", "ism.b_estimator=joint", "data.x0_amplitude=1"]
+                extra += (
+                    ["ism.region=1.0", "ism.theta_rule=robust"]
+                    if variant == "robust+theta"
+                    else ["ism.region=0"]
+                )
             t0 = time.perf_counter()
             r = run(
                 compose(
@@ -75,6 +83,7 @@ def main() -> int:
                     "kappa": m["kappa"],
                     "alpha1_min": float(np.nanmin(b.scalars["alpha1"])) if ok.any() else np.nan,
                     "max_cancellation_error": err,
+                    "Theta_max": float(np.nanmax(b.scalars["Theta"])) if ok.any() else np.nan,
                     "wall_s": time.perf_counter() - t0,
                 }
             )

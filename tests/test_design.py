@@ -282,3 +282,41 @@ def test_robust_variant_certifies_noisy_ring():
     np.testing.assert_allclose(
         robust.block.B_hat[:, :, 0], np.broadcast_to([0, 1.0], (300, 2)), atol=1e-6
     )
+
+
+def test_robust_theta_carries_the_noise_mismatch_into_the_ism_gain():
+    """Beyond the paper (ism.theta_rule=robust): at noise 1e-4 the predicted sliding mismatch
+    over |x| <= 1 exceeds the paper's margin eta = 0.1, so the paper's Theta (with the screen)
+    cannot certify every subsystem; carried into Theta_i it is covered and the band holds."""
+    from ddism_lab.simulate import simulate
+
+    common = [
+        "experiment=paper_ring",
+        "topology.n_subsystems=100",
+        "data.noise_std=1e-4",
+        "data.T=40",
+        "data.x0_amplitude=1",
+        "design.eq_tol=1e-2",
+        "design.residual_tol=1e-2",
+        "design.robust=true",
+        "ism.b_estimator=joint",
+        "ism.region=1.0",
+        "sim.enabled=false",
+        "parallel.progress=false",
+    ]
+    paper = run(compose([*common, "design.max_rounds=1"]))
+    limited = paper.block.status == int(Status.PRECISION_LIMITED)
+    assert limited.any() and not paper.metrics["certified"]
+    robust = run(compose([*common, "ism.theta_rule=robust"]))
+    sc = robust.block.scalars
+    assert robust.metrics["certified"] and robust.block.ok.all()
+    assert sc["Theta"].max() > 1.05 * 20.1 and np.all(sc["Theta"] >= 20.1 - 1e-9)
+    assert np.all(sc["ism_margin"] >= 5 * sc["mismatch_pred"])  # region_safety
+    r = simulate(
+        robust.network, robust.block, scenario="ism", x0=1.0, horizon=1.0,
+        kappa=robust.certificate.kappa, decimate=100,
+    )  # fmt: skip
+    m = r.metrics
+    assert m["transient_mismatch_x0"] > 0.1  # beyond what Theta = 20.1 could absorb
+    assert m["max_abs_sigma_after_first_step"] <= 1.01 * m["sigma_band"]
+    assert m["clf_bound_ok"]

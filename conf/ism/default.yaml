@@ -6,3 +6,4 @@ boundary_layer: 0.0        # 0 = the paper's discontinuous law
 b_estimator: lemma         # lemma (eq. lemma_B, the paper) | joint (both trajectories, for noisy data)
 region: 0.0                # ISM operating box |x_ij| <= region: precision screen of the data (0 = off)
 region_safety: 5.0         # accept when the predicted sliding mismatch <= eta_i / region_safety
+theta_rule: paper          # paper (eq. Theta) | robust: Theta_i also covers the predicted mismatch over ism.region (noisy data)

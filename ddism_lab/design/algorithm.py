@@ -20,6 +20,7 @@ from ddism_lab.design.ism import (
     ISMSettings,
     design_ism_batch,
     ism_margin_batch,
+    noise_level,
     sliding_mismatch_bound,
 )
 from ddism_lab.design.iss import (
@@ -280,14 +281,24 @@ def design_dataset(
     # Lemma 3's margin eta_i and, over the operating box ism.region, the predicted mismatch of
     # the data-based transient function (the data's rounding amplified by |G_i| and Z(x))
     sc["ism_margin"][rows] = ism_margin_batch(ism.CB, ism.Theta, dataset.gamma_bound[rows])
-    region = settings.ism.region
+    region, ism_s = settings.ism.region, settings.ism
     if region > 0:
+        noise = noise_level(sc["res_data"][rows], Ev, dictionary.n_features, m)
         pred = sliding_mismatch_bound(
-            dictionary, Dv, Ev, G, block.F[rows], block.K[rows], ism.B_hat, ism.C, region
+            dictionary, Dv, Ev, G, block.F[rows], block.K[rows], ism.B_hat, ism.C, region, noise
         )
         sc["mismatch_pred"][rows] = pred
+        if ism_s.theta_rule == "robust":
+            # carry the mismatch into the gain (ISMSettings.theta_rule): Theta covers it
+            CB = ism.CB
+            lam = np.linalg.eigvalsh(0.5 * (CB + np.swapaxes(CB, 1, 2)))[:, 0]
+            gam = dataset.gamma_bound[rows] * np.linalg.norm(CB, 2, axis=(1, 2))
+            bound = (gam + ism_s.region_safety * pred) / lam
+            sc["theta_bound"][rows] = bound
+            sc["Theta"][rows] = (1.0 + ism_s.theta_margin) * bound
+            sc["ism_margin"][rows] = sc["Theta"][rows] * lam - gam
         limit = sc["ism_margin"][rows] / settings.ism.region_safety
-        for j in np.flatnonzero(block.verified[rows] & ~(pred <= limit)):
+        for j in np.flatnonzero(block.verified[rows] & ~((pred <= limit) & np.isfinite(pred))):
             r = rows[j]
             block.verified[r] = False
             block.status[r] = int(Status.PRECISION_LIMITED)

@@ -35,6 +35,7 @@ __all__ = [
     "sliding_mismatch_bound",
     "ism_margin_batch",
     "region_samples",
+    "noise_level",
 ]
 
 C_RULES = ("fixed", "pseudo_inverse", "transpose")
@@ -70,6 +71,17 @@ class ISMSettings:
     region_safety : float
         The screen accepts a subsystem when its predicted mismatch is below
         ``eta_i / region_safety`` (the prediction is a root-sum-square estimate, not a bound).
+    theta_rule : {"paper", "robust"}
+        ``paper``: eq. ``Theta``, ``Theta_i lambda_min(sym C_i B_i) > Gamma_i ||C_i B_i||``, and the
+        precision screen above. ``robust`` (beyond the paper, for noisy data; needs
+        ``region > 0``): the predicted mismatch ``delta_i`` over the box (noise-aware, see
+        :func:`sliding_mismatch_bound`) is carried into the gain,
+        ``Theta_i = (1 + theta_margin) (Gamma_i ||C_i B_i|| + region_safety delta_i) /
+        lambda_min(sym C_i B_i)``. Lemma 3's argument then holds with the mismatch as an extra
+        matched disturbance: ``sigma' = C B (u^ISM + gamma) + delta`` with ``|delta| <=
+        region_safety delta_i`` gives ``sigma' sigma <= -(Theta lambda_min - Gamma ||CB|| -
+        region_safety delta_i) |sigma| < 0``, so the sliding mode is reached and kept over the box
+        (the band grows with ``Theta_i``).
     """
 
     c_rule: str = "fixed"
@@ -79,8 +91,18 @@ class ISMSettings:
     b_estimator: str = "lemma"
     region: float = 0.0
     region_safety: float = 5.0
+    theta_rule: str = "paper"
 
     def __post_init__(self) -> None:
+        if self.theta_rule not in ("paper", "robust"):
+            raise ISMSettingsError(
+                f"ism.theta_rule={self.theta_rule!r}; choose one of ('paper', 'robust')"
+            )
+        if self.theta_rule == "robust" and not self.region > 0:
+            raise ISMSettingsError(
+                "ism.theta_rule=robust needs ism.region > 0 (the box over which the mismatch "
+                "is bounded and carried into Theta_i)"
+            )
         if not (np.isfinite(self.region) and self.region >= 0):
             raise ISMSettingsError(
                 f"ism.region must be a finite number >= 0 (0 = no precision screen), "
@@ -322,6 +344,7 @@ def sliding_mismatch_bound(
     B_hat: np.ndarray,
     C: np.ndarray,
     region: float,
+    noise: np.ndarray | None = None,
 ) -> np.ndarray:
     """Predicted worst sliding-variable mismatch over ``|x| <= region``, from data only.
 
@@ -341,6 +364,11 @@ def sliding_mismatch_bound(
     against the true mismatch on the paper's ring (300 subsystems, 5e5 box): median ratio 0.34,
     95 % below 1.2, all below 4.3; hence the default ``ism.region_safety = 5``.
 
+    With measured (noisy) data the per-entry error of ``E`` is the noise rather than the
+    rounding: ``noise`` (S,) is its estimated standard deviation (from the residual of the
+    data equations, :func:`noise_level`), and each entry's error is taken as
+    ``max(eps |E_jk|, noise_i)``.
+
     Returns
     -------
     ndarray, shape (S,)
@@ -355,11 +383,36 @@ def sliding_mismatch_bound(
         eps = float(np.finfo(E.dtype).eps)
         G64 = np.asarray(G, float)
         GZ = np.einsum("stz,pz->spt", G64, Zs)  # (S, P, T)
-        CE = np.einsum("smn,snt->smt", np.abs(C), np.abs(np.asarray(E, float)))  # (S, m, T)
-        t1 = eps * np.sqrt(np.einsum("smt,spt->smp", CE**2, GZ**2))  # (S, m, P)
+        err = eps * np.abs(np.asarray(E, float))
+        if noise is not None:
+            err = np.maximum(err, np.asarray(noise, float)[:, None, None])
+        CE = np.einsum("smn,snt->smt", np.abs(C), err)  # (S, m, T)
+        t1 = np.sqrt(np.einsum("smt,spt->smp", CE**2, GZ**2))  # (S, m, P)
         z = Delta.shape[1]
         R = np.asarray(np.eye(z) - Delta @ G, float)  # (S, z, z), in the data's precision
         CA = np.einsum("smn,snz->smz", C, F - B_hat @ K)
         t2 = np.abs(np.einsum("smz,szk,pk->smp", CA, R, Zs))
         pred = np.linalg.norm(t1 + t2, axis=1).max(axis=1)
     return np.where(np.isfinite(pred), pred, np.inf)
+
+
+def noise_level(
+    res_data: np.ndarray, E: np.ndarray, z: int, m: int, floor: float = 1e-13
+) -> np.ndarray:
+    """Per-entry standard deviation of the data equations' error, from their residual.
+
+    ``res_data`` is ``||E - proj(E)||_F / ||E||_F`` with ``proj`` the projection on the row space
+    of ``[Delta; U]`` (Lemma 1): for errors of standard deviation ``s`` on ``E - A Delta - B U``
+    the residual has ``n (T - z - m)`` degrees of freedom, so
+    ``s ~ res_data ||E||_F / sqrt(n (T - z - m))``. Zero where ``T <= z + m`` (no redundancy)
+    and where ``res_data <= floor``: the residual is computed in float64, so below ~1e-13 it is
+    float64 rounding, not noise (extended-precision data are more accurate than that, and their
+    rounding is the ``eps |E|`` term of :func:`sliding_mismatch_bound`).
+    """
+    S, n, T = E.shape
+    dof = n * (T - z - m)
+    if dof <= 0:
+        return np.zeros(S)
+    res = np.nan_to_num(np.asarray(res_data, float))
+    normE = np.sqrt(np.einsum("snt,snt->s", np.asarray(E, float), np.asarray(E, float)))
+    return np.where(res > floor, res * normE / np.sqrt(dof), 0.0)
