@@ -1704,10 +1704,11 @@ def ism_margin(network: Network, block: Any) -> np.ndarray:
 
     With ``B_i`` the data-based estimate of eq. ``lemma_B``; 0.1 for the paper's numbers.
     """
+    from ddism_lab.design.ism import ism_margin_batch
+
     arr = _design_arrays(network, block, "ism")
     CB = np.einsum("imn,ink->imk", arr["C"], arr["B_hat"])
-    lam = np.linalg.eigvalsh(0.5 * (CB + CB.transpose(0, 2, 1)))[:, 0]
-    return arr["Theta"] * lam - network.plant.gamma_bound * np.linalg.norm(CB, 2, axis=(1, 2))
+    return ism_margin_batch(CB, arr["Theta"], np.full(len(CB), network.plant.gamma_bound))
 
 
 # ============================================================================ engines

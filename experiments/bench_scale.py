@@ -16,6 +16,7 @@ Usage::
 
     python experiments/bench_scale.py                 # all cases
     python experiments/bench_scale.py --quick         # tree 4095 + ring 2000 only
+    python experiments/bench_scale.py --quick ism.region=0   # without the 5e5 precision screen
 """
 
 from __future__ import annotations
@@ -98,11 +99,12 @@ def naive_baseline(n_sample: int = 40) -> dict:
     return {"n_sample": n_sample, "rt_s_per_subsystem": float(np.mean(times)), "n_ok": ok}
 
 
-def one_case(topology: str, N: int) -> dict:
+def one_case(topology: str, N: int, extra: list[str] | None = None) -> dict:
     """Run in a fresh process: warm-up, then the measured run."""
     from ddism_lab.pipeline import run
 
     common = ["parallel.n_jobs=2", "parallel.progress=false", "sim.enabled=false", "logger=none"]
+    common += list(extra or [])
     exp = "paper_binary_tree" if topology == "binary_tree" else "paper_ring"
     t0 = time.perf_counter()
     # warm-up on enough subsystems to start and warm every worker (>= 2 shards of 256)
@@ -135,9 +137,12 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--sample", type=int, default=40)
     ap.add_argument("--one", nargs=2, metavar=("TOPOLOGY", "N"))
+    ap.add_argument(
+        "overrides", nargs="*", help="Hydra overrides for every case, e.g. ism.region=0"
+    )
     a = ap.parse_args(argv)
     if a.one:
-        print(json.dumps(one_case(a.one[0], int(a.one[1]))))
+        print(json.dumps(one_case(a.one[0], int(a.one[1]), a.overrides)))
         return 0
     cases = [("binary_tree", 4095), ("ring", 2000)]
     if not a.quick:
@@ -148,7 +153,7 @@ def main(argv=None) -> int:
     rows = []
     for topo, N in cases:
         out = subprocess.run(
-            [sys.executable, __file__, "--one", topo, str(N)],
+            [sys.executable, __file__, "--one", topo, str(N), *a.overrides],
             capture_output=True,
             text=True,
             cwd=REPO,
