@@ -55,6 +55,8 @@ __all__ = [
     "design_mixed",
     "simulate_mixed",
     "MixedDesign",
+    "mixed_figures",
+    "run_mixed",
 ]
 
 _OVERRIDABLE = ("data", "design", "ism")
@@ -548,7 +550,8 @@ def simulate_mixed(
     steps = int(np.ceil(horizon / dt - 1e-9))
     X = np.empty(int(off[-1]))
     max_sig, clf_ok, diverged = 0.0, True, False
-    trace_t, trace_V, trace_x = [], [], []
+    trace_t, trace_V = [0.0], [V0]
+    trace_x = [[float(np.abs(s["x"]).max()) for s in st]]
     for step in range(steps):
         t = step * dt
         for k, s in enumerate(st):
@@ -608,6 +611,42 @@ def simulate_mixed(
     return out
 
 
+def mixed_figures(results: dict, class_names: list[str], out_dir, formats=("png", "pdf")) -> list:
+    """V(x(t)) / V(x(0)) (log axis) and max_i |x_i(t)| per class, one figure per scenario."""
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir) / "figures"
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, r in results.items():
+        tr = r.get("trace") or {}
+        if not tr.get("t"):
+            continue
+        t = np.asarray(tr["t"])
+        fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
+        ax[0].semilogy(t, np.asarray(tr["V"]) / r["V0"], label="V(x(t)) / V(x(0))")
+        ax[0].semilogy(t, np.exp(-r["kappa"] * t), "--", label=r"$e^{-\kappa t}$")
+        ax[0].set(xlabel="t (s)", title=f"{name}: network CLF")
+        ax[0].legend()
+        mx = np.asarray(tr["max_abs_x"])
+        for k, cname in enumerate(class_names):
+            ax[1].semilogy(t, mx[:, k], label=cname)
+        ax[1].set(xlabel="t (s)", ylabel=r"max$_i$ |x$_i$(t)|", title="per class")
+        ax[1].legend()
+        fig.tight_layout()
+        for fmt in formats:
+            p = out / f"mixed_{name}.{fmt}"
+            fig.savefig(p, dpi=150)
+            written.append(str(p))
+        plt.close(fig)
+    return written
+
+
 # ---------------------------------------------------------------------------- run
 @dataclass
 class MixedRunResult:
@@ -623,8 +662,8 @@ class MixedRunResult:
 def run_mixed(cfg: Any, out_dir: Any = None) -> MixedRunResult:
     """Design and simulate a heterogeneous network; artefacts beside the composed config.
 
-    Writes ``config.yaml``, ``design_<class>.parquet`` (one per class), ``metrics.json`` and
-    ``COMPLETE`` into ``out_dir`` (when given). The simulation scenarios are ``sim.scenarios``
+    Writes ``config.yaml``, ``design_<class>.parquet`` (one per class), ``metrics.json``,
+    ``figures/mixed_<scenario>.{png,pdf}`` and ``COMPLETE`` into ``out_dir`` (when given). The simulation scenarios are ``sim.scenarios``
     (``controller``, ``x0_box``, ``horizon``) at ``sim.dt``, run when ``sim.enabled``.
     """
     from pathlib import Path
@@ -695,6 +734,13 @@ def run_mixed(cfg: Any, out_dir: Any = None) -> MixedRunResult:
                     clf_floor_factor=float(sim.get("clf_floor_factor", 2.0)),
                 )
                 metrics["sim"]["scenarios"][str(sc.get("name", "ism"))] = r
+            if out is not None and sim.get("figures", True):
+                metrics["sim"]["figures"] = mixed_figures(
+                    metrics["sim"]["scenarios"],
+                    [c.name for c in mixed.classes],
+                    out,
+                    tuple(sim.get("figure_formats") or ("png", "pdf")),
+                )
     if out is not None:
         write_json_atomic(out / "metrics.json", metrics)
         (out / "COMPLETE").write_text("ok\n")

@@ -15,7 +15,7 @@ from ddism_lab.design.algorithm import DesignSettings, design_dataset
 from ddism_lab.design.ism import ISMSettings
 from ddism_lab.design.iss import ISSSettings, ISSSettingsError
 from ddism_lab.dictionary import Dictionary
-from ddism_lab.mixed import build_mixed_network, design_mixed, simulate_mixed
+from ddism_lab.mixed import build_mixed_network, design_mixed, mixed_figures, simulate_mixed
 from ddism_lab.pipeline import run
 from ddism_lab.plant import Plant, PlantSpec
 from ddism_lab.util import to_plain
@@ -56,12 +56,14 @@ def test_mixed_ring_is_certified_with_bounded_gains():
     assert np.all(d.global_scalar("rho") > 0)
 
 
-def test_mixed_ring_ism_converges_and_iss_only_keeps_fluctuating():
+def test_mixed_ring_ism_converges_and_iss_only_keeps_fluctuating(tmp_path):
     d = _designed()
     ism = simulate_mixed(d, controller="ism", x0=1.0, horizon=2.5)
     assert ism["band_ok"], (ism["max_abs_sigma_after_first_step"], ism["sigma_band"])
     assert ism["sigma_band"] == pytest.approx(1e-4 * (20.1 + 20.0), rel=1e-3)
     assert ism["clf_bound_ok"] and ism["converged"] and ism["final_norm_inf"] < 0.05
+    figs = mixed_figures({"ism": ism}, ["paper", "two_input3"], tmp_path, ("png",))
+    assert [p.rsplit("/", 1)[-1] for p in figs] == ["mixed_ism.png"]
     iss = simulate_mixed(d, controller="iss_only", x0=1.0, horizon=1.5)
     assert iss["clf_bound_ok"] and not iss["converged"]
     assert iss["final_norm_inf"] > 10 * ism["final_norm_inf"]
