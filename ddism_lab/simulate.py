@@ -731,6 +731,19 @@ def draw_initial_states(
 
 
 # ============================================================================ code generation
+def _math_call(node: ast.AST, names: tuple[str, ...], n_args: int) -> bool:
+    """Whether ``node`` is ``math.<name>(...)`` with one of ``names`` and ``n_args`` arguments."""
+    f = getattr(node, "func", None)
+    return (
+        isinstance(node, ast.Call)
+        and isinstance(f, ast.Attribute)
+        and isinstance(f.value, ast.Name)
+        and f.value.id == "math"
+        and f.attr in names
+        and len(node.args) == n_args
+    )
+
+
 class _Square(ast.NodeTransformer):
     """Small integer powers as products: ``math.pow(a, 2.0)`` -> ``a * a`` (exact, like
     numpy's fast path), ``3.0`` -> ``a * a * a`` and ``4.0`` -> ``(a * a) * (a * a)`` (within
@@ -738,13 +751,8 @@ class _Square(ast.NodeTransformer):
 
     def visit_Call(self, node: ast.Call) -> ast.AST:
         node = self.generic_visit(node)  # type: ignore[assignment]
-        f = node.func
         if (
-            isinstance(f, ast.Attribute)
-            and isinstance(f.value, ast.Name)
-            and f.value.id == "math"
-            and f.attr == "pow"
-            and len(node.args) == 2
+            _math_call(node, ("pow",), 2)
             and isinstance(node.args[1], ast.Constant)
             and node.args[1].value in (2.0, 3.0, 4.0)
         ):
@@ -768,16 +776,11 @@ class _FastTrig(ast.NodeTransformer):
 
     def visit_Call(self, node: ast.Call) -> ast.AST:
         node = self.generic_visit(node)  # type: ignore[assignment]
-        f = node.func
-        if (
-            isinstance(f, ast.Attribute)
-            and isinstance(f.value, ast.Name)
-            and f.value.id == "math"
-            and f.attr in ("sin", "cos")
-            and len(node.args) == 1
-        ):
+        if _math_call(node, ("sin", "cos"), 1):
             return ast.Call(
-                func=ast.Name(id=f"_fast_{f.attr}", ctx=ast.Load()), args=node.args, keywords=[]
+                func=ast.Name(id=f"_fast_{node.func.attr}", ctx=ast.Load()),
+                args=node.args,
+                keywords=[],
             )
         return node
 

@@ -391,19 +391,6 @@ def test_fully_connected_from_5e5_converges_in_the_sliding_band(design):
 
 
 @pytest.mark.slow
-def test_line_network_from_5e5_converges(design):
-    """Fig. 4's box on the network with the smallest certified rate (kappa = 0.33)."""
-    res = design("line")
-    r = simulate(
-        res.network, res.block, scenario="ism", x0=5e5, horizon=20.0,
-        kappa=res.certificate.kappa, decimate=100,
-    )  # fmt: skip
-    m = r.metrics
-    assert m["max_abs_sigma_after_first_step"] <= 1.01 * m["sigma_band"]
-    assert m["clf_bound_ok"] and m["converged"] and m["final_norm_inf"] < 0.01
-
-
-@pytest.mark.slow
 def test_float64_data_lose_the_band_from_5e5(design):
     """Why the paper experiments use extended-precision data and screen for ism.region."""
     res = design("ring", "data.precision=float64", "ism.region=0", "topology.n_subsystems=300")
@@ -416,16 +403,19 @@ def test_float64_data_lose_the_band_from_5e5(design):
 
 
 @pytest.mark.slow
-def test_line_network_from_5000_converges(design):
-    """Fig. 6 with the designed controllers as they are."""
+@pytest.mark.parametrize(("box", "horizon"), [(5000.0, 10.0), (5e5, 20.0)], ids=["5000", "5e5"])
+def test_line_network_converges(design, box, horizon):
+    """Fig. 6 (and Fig. 4's box) on the network with the smallest certified rate (0.33), with the
+    designed controllers as they are."""
     res = design("line")
     r = simulate(
-        res.network, res.block, scenario="ism", x0=5000.0, horizon=10.0,
+        res.network, res.block, scenario="ism", x0=box, horizon=horizon,
         kappa=res.certificate.kappa, decimate=100,
     )  # fmt: skip
     m = r.metrics
     assert m["clf_bound_ok"] and m["converged"], (m["final_norm_inf"], m["clf_max_ratio"])
     assert m["max_abs_sigma_after_first_step"] <= 1.01 * m["sigma_band"]
+    assert m["final_norm_inf"] < 0.01
 
 
 # ------------------------------------------------------------------ floor, band, divergence
