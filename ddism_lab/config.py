@@ -87,24 +87,32 @@ class TopologyConf:
     params: dict[str, Any] = field(default_factory=dict)
 
 
-@dataclass
-class DataConf:
-    """Schema of the ``data`` group (see :class:`ddism_lab.data.CollectionSettings`)."""
+def _schema_of(name: str, settings: type, doc: str) -> type:
+    """A Hydra schema dataclass with the fields and defaults of a settings dataclass.
 
-    T: int = 10
-    tau: float = 0.01
-    excitation: str = "uniform"
-    amplitude: float = 100.0
-    x0_amplitude: float = 3.0
-    internal_input: str = "random"
-    internal_amplitude: float = 1.0
-    derivative: str = "exact"
-    substeps: int = 2
-    prbs_hold: int = 1
-    noise_std: float = 0.0
-    savgol_window: int = 7
-    savgol_order: int = 3
-    precision: str = "auto"
+    One source of truth: a field or default added to the settings class appears in the schema
+    (types other than int/float/str/bool become ``Any``; the settings class validates them).
+    """
+    import typing
+    from dataclasses import fields, make_dataclass
+
+    hints = typing.get_type_hints(settings)
+    spec = []
+    for f in fields(settings):
+        tp = hints[f.name] if hints[f.name] in (int, float, str, bool) else Any
+        spec.append((f.name, tp, field(default=f.default)))
+    cls = make_dataclass(name, spec)
+    cls.__doc__ = doc
+    cls.__module__ = __name__
+    return cls
+
+
+DataConf = _schema_of(
+    "DataConf",
+    CollectionSettings,
+    "Schema of the ``data`` group (the fields of :class:`ddism_lab.data.CollectionSettings`).",
+)
+_DATA_DEFAULTS = dict(vars(DataConf()))
 
 
 @dataclass
@@ -422,21 +430,32 @@ def validate_config(cfg: Any) -> RunSettings:
         raise ConfigError(str(exc)) from None
     _check_topology(topo, plant.n_states)
     try:
+        dd = _DATA_DEFAULTS  # the defaults of CollectionSettings (one source)
         data_s = CollectionSettings(
             T=_num(data, "T", "data", integer=True, minimum=2),
             tau=_num(data, "tau", "data", positive=True),
-            excitation=str(data.get("excitation", "uniform")),
-            amplitude=_num(data, "amplitude", "data", minimum=0, default=100.0),
-            x0_amplitude=_num(data, "x0_amplitude", "data", minimum=0, default=3.0),
-            internal_input=str(data.get("internal_input", "random")),
-            internal_amplitude=_num(data, "internal_amplitude", "data", minimum=0, default=1.0),
-            derivative=str(data.get("derivative", "exact")),
-            substeps=_num(data, "substeps", "data", integer=True, minimum=1, default=2),
-            prbs_hold=_num(data, "prbs_hold", "data", integer=True, minimum=1, default=1),
-            noise_std=_num(data, "noise_std", "data", minimum=0, default=0.0),
-            savgol_window=_num(data, "savgol_window", "data", integer=True, minimum=3, default=7),
-            savgol_order=_num(data, "savgol_order", "data", integer=True, minimum=1, default=3),
-            precision=str(data.get("precision", "auto")),
+            excitation=str(data.get("excitation", dd["excitation"])),
+            amplitude=_num(data, "amplitude", "data", minimum=0, default=dd["amplitude"]),
+            x0_amplitude=_num(data, "x0_amplitude", "data", minimum=0, default=dd["x0_amplitude"]),
+            internal_input=str(data.get("internal_input", dd["internal_input"])),
+            internal_amplitude=_num(
+                data, "internal_amplitude", "data", minimum=0, default=dd["internal_amplitude"]
+            ),
+            derivative=str(data.get("derivative", dd["derivative"])),
+            substeps=_num(
+                data, "substeps", "data", integer=True, minimum=1, default=dd["substeps"]
+            ),
+            prbs_hold=_num(
+                data, "prbs_hold", "data", integer=True, minimum=1, default=dd["prbs_hold"]
+            ),
+            noise_std=_num(data, "noise_std", "data", minimum=0, default=dd["noise_std"]),
+            savgol_window=_num(
+                data, "savgol_window", "data", integer=True, minimum=3, default=dd["savgol_window"]
+            ),
+            savgol_order=_num(
+                data, "savgol_order", "data", integer=True, minimum=1, default=dd["savgol_order"]
+            ),
+            precision=str(data.get("precision", dd["precision"])),
         )
         for key, known in (("formulation", FORMULATIONS), ("objective", OBJECTIVES)):
             if key in design and design[key] not in known:
