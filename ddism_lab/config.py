@@ -58,6 +58,7 @@ __all__ = [
     "RootConf",
     "TopologyConf",
     "DataConf",
+    "compose",
     "DesignConf",
     "ISMConf",
     "ParallelConf",
@@ -568,3 +569,26 @@ def _config_errors() -> tuple[type[Exception], ...]:
 
 #: Exceptions whose message names a config key (reported as config errors, not tracebacks).
 CONFIG_ERRORS: tuple[type[Exception], ...] = _config_errors()
+
+
+def compose(overrides: list[str] | None = None, conf_dir: str | None = None):
+    """Compose the project's Hydra config tree with overrides, outside a Hydra run.
+
+    For scripts, notebooks and tests: ``run(compose(["experiment=paper_ring"]))`` is the
+    ``ddism-lab experiment=paper_ring`` job without its run directory (no files unless
+    ``run(..., out_dir=...)``).
+
+    Parameters
+    ----------
+    overrides : list of str, optional
+        Hydra overrides, e.g. ``["experiment=paper_star", "topology.n_subsystems=500"]``.
+    conf_dir : str, optional
+        Another config tree (default: the repository's ``conf/``).
+    """
+    from hydra import compose as _compose
+    from hydra import initialize_config_dir
+
+    from ddism_lab.cli import CONF_DIR
+
+    with initialize_config_dir(config_dir=conf_dir or CONF_DIR, version_base="1.3"):
+        return _compose("config", overrides=list(overrides or []))

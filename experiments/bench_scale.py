@@ -36,10 +36,9 @@ PAPER_RT = 0.2
 
 
 def _compose(overrides):
-    from hydra import compose, initialize_config_dir
+    from ddism_lab.config import compose
 
-    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        return compose("config", overrides=overrides)
+    return compose(overrides, CONF)
 
 
 def naive_baseline(n_sample: int = 40) -> dict:

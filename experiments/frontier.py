@@ -15,20 +15,16 @@ Usage::
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO / "tests"))
 
 
 def main() -> int:
-    from conftest import compose
-
-    from ddism_lab.config import validate_config
+    from ddism_lab.config import compose, validate_config
     from ddism_lab.data import collect_trajectories
     from ddism_lab.design.tuning import alpha1_curve
     from ddism_lab.network import build_network

@@ -21,21 +21,19 @@ Usage::
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO / "tests"))
 TRUE_K2 = np.array([-1.0, -1.0, 0.0, 0.0, -1.0, 0.0, -1.0])
 
 
 def main() -> int:
     import pandas as pd
-    from conftest import compose
 
+    from ddism_lab.config import compose
     from ddism_lab.pipeline import run
 
     rows = []

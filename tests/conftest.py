@@ -21,11 +21,9 @@ PAPER_EXPERIMENTS = (
 
 def compose(overrides: list[str] | None = None):
     """Compose the real config tree with overrides (no Hydra run directory)."""
-    from hydra import compose as _compose
-    from hydra import initialize_config_dir
+    from ddism_lab.config import compose as _compose
 
-    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        return _compose("config", overrides=list(overrides or []))
+    return _compose(overrides, CONF)
 
 
 _DESIGNED: dict = {}
