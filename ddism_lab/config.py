@@ -386,6 +386,36 @@ def _check_rank_condition(T: int, z: int, dictionary: dict, design: DesignSettin
     )
 
 
+def _portable_region(data_s: CollectionSettings, ism_s: ISMSettings) -> ISMSettings:
+    """``data.precision=auto`` where ``np.longdouble`` is only float64: no 5e5-style screen.
+
+    The precision screen of ``ism.region`` is calibrated for extended-precision data; with float64
+    data from the paper's ``[-5e5, 5e5]`` it rejects a fifth of the subsystems round after round
+    (README, "Known limits"). ``auto`` means "the best this machine can do", so there the screen
+    is switched off with a warning (an explicit ``data.precision=float64`` keeps it).
+    """
+    from ddism_lab import data as data_mod
+
+    if (
+        data_s.precision == "auto"
+        and not data_mod.HAS_EXTENDED
+        and ism_s.region > 0
+        and ism_s.theta_rule == "paper"
+        and data_s.derivative == "exact"
+        and data_s.noise_std == 0
+    ):
+        log.warning(
+            "ism.region=%g needs extended-precision data, but np.longdouble is float64 on this "
+            "platform: designing without the precision screen (ism.region=0); ISM runs from "
+            "boxes as large as ism.region may leave the sliding band (README, Known limits)",
+            ism_s.region,
+        )
+        import dataclasses
+
+        return dataclasses.replace(ism_s, region=0.0)
+    return ism_s
+
+
 def validate_config(cfg: Any) -> RunSettings:
     """Check the composed config and build the settings objects.
 
@@ -493,6 +523,7 @@ def validate_config(cfg: Any) -> RunSettings:
         raise ConfigError(str(exc)) from None
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"bad value in the config: {exc}") from None
+    ism_s = _portable_region(data_s, ism_s)
     if ism_s.c_rule == "fixed" and ism_s.C is not None:
         shape = (len(ism_s.C), *{len(row) for row in ism_s.C})
         if shape != (plant.n_inputs, plant.n_states):

@@ -162,6 +162,20 @@ def test_algorithm1_collects_again_until_the_region_is_held():
     assert res.block.T.max() > 10  # precision-limited data are collected again for longer
 
 
+def test_auto_precision_without_longdouble_drops_the_screen(monkeypatch, caplog):
+    """Portability: where np.longdouble is float64, auto does not reject subsystems forever."""
+    import ddism_lab.data as data_mod
+
+    cfg = compose(["experiment=paper_ring"])
+    assert validate_config(cfg).design.ism.region == 5e5
+    monkeypatch.setattr(data_mod, "HAS_EXTENDED", False)
+    with caplog.at_level("WARNING"):
+        s = validate_config(cfg)
+    assert s.design.ism.region == 0.0 and "np.longdouble is float64" in caplog.text
+    explicit = validate_config(compose(["experiment=paper_ring", "data.precision=float64"]))
+    assert explicit.design.ism.region == 5e5  # an explicit choice is kept
+
+
 @pytest.mark.parametrize(
     ("override", "needle"),
     [
