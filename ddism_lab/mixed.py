@@ -347,10 +347,9 @@ class _ClassView(Network):
         )
         super().__init__(c.plant, c.dictionary, empty, np.eye(c.n_states))
         self._mixed, self._k = mixed, k
-        self._norms = mixed.coupling_for(k, np.arange(S))[1]
 
     def D_norm(self) -> np.ndarray:  # noqa: D102 - see Network.D_norm
-        return self._norms
+        return self._mixed.coupling_for(self._k, np.arange(self.n_subsystems))[1]
 
     def coupling_for(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # noqa: D102
         return self._mixed.coupling_for(self._k, rows)

@@ -289,15 +289,15 @@ def design_dataset(
         )
         sc["mismatch_pred"][rows] = pred
         if ism_s.theta_rule == "robust":
-            # carry the mismatch into the gain (ISMSettings.theta_rule): Theta covers it
-            CB = ism.CB
-            lam = np.linalg.eigvalsh(0.5 * (CB + np.swapaxes(CB, 1, 2)))[:, 0]
-            gam = dataset.gamma_bound[rows] * np.linalg.norm(CB, 2, axis=(1, 2))
-            bound = (gam + ism_s.region_safety * pred) / lam
+            # carry the mismatch into the gain (ISMSettings.theta_rule): eq. Theta's bound
+            # Gamma |CB| / lambda_min plus region_safety * delta / lambda_min
+            bound = ism.theta_bound + ism_s.region_safety * pred / ism.CB_min_eig
             sc["theta_bound"][rows] = bound
             sc["Theta"][rows] = (1.0 + ism_s.theta_margin) * bound
-            sc["ism_margin"][rows] = sc["Theta"][rows] * lam - gam
-        limit = sc["ism_margin"][rows] / settings.ism.region_safety
+            sc["ism_margin"][rows] = ism_margin_batch(
+                ism.CB, sc["Theta"][rows], dataset.gamma_bound[rows]
+            )
+        limit = sc["ism_margin"][rows] / ism_s.region_safety
         for j in np.flatnonzero(block.verified[rows] & ~((pred <= limit) & np.isfinite(pred))):
             r = rows[j]
             block.verified[r] = False
