@@ -1,0 +1,154 @@
+"""The bounds the simulation is checked against: sliding band, CLF floor, ISM margin."""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+
+from ddism_lab.network import Network
+from ddism_lab.plant import Plant
+from ddism_lab.simulate.context import _design_arrays
+
+log = logging.getLogger("ddism_lab")
+
+
+def sigma_band(network: Network, block: Any, *, control_period: float) -> np.ndarray:
+    """Quasi-sliding band ``eps_i = h |C_i B_i| (Theta_i + Gamma_i)`` per subsystem.
+
+    One held controller sample of length ``h`` changes ``sigma_i`` by ``h C_i B_i (u^ISM +
+    gamma_i)`` with ``|u^ISM| = Theta_i`` (eq. ``ISM_U``) and ``|gamma_i| <= Gamma_i`` (eq.
+    ``Gamma``), so in the sampled sliding mode ``|sigma_i| <= eps_i`` from the first step on.
+    ``B_i`` is the data-based estimate of eq. ``lemma_B``.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+    """
+    arr = _design_arrays(network, block, "ism")
+    CB = np.einsum("imn,ink->imk", arr["C"], arr["B_hat"])
+    return (
+        control_period
+        * np.linalg.norm(CB, 2, axis=(1, 2))
+        * (arr["Theta"] + network.plant.gamma_bound)
+    )
+
+
+def _l1_gain(A: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Upper bound of ``int_0^inf |e^{A s} M|_F ds`` per subsystem (inf if not Hurwitz).
+
+    With ``A = V diag(lambda) V^-1`` and ``W = V^-1 M``, ``|e^{A s} M| <= sum_k |v_k| |w_k|
+    e^{Re(lambda_k) s}``, so the integral is at most ``sum_k |v_k| |w_k| / -Re(lambda_k)``
+    (within a few tens of percent of the exact value for the paper's well-damped loops).
+    Where the eigenbasis is ill-conditioned (near-defective ``A``) the integral is evaluated
+    by propagating the matrix exponential on a grid instead.
+    """
+    from scipy.linalg import expm
+
+    N = A.shape[0]
+    gains = np.full(N, np.inf)
+    finite = np.isfinite(A).reshape(N, -1).all(axis=1) & np.isfinite(M).reshape(N, -1).all(axis=1)
+    lam = np.full((N, A.shape[1]), np.nan, complex)
+    V = np.full(A.shape, np.nan, complex)
+    if finite.any():
+        lam[finite], V[finite] = np.linalg.eig(A[finite])
+    with np.errstate(invalid="ignore"):
+        good = finite & (lam.real.max(axis=1) < 0)
+    cond = np.full(N, np.inf)
+    if good.any():
+        cond[good] = np.linalg.cond(V[good])
+    modal = np.flatnonzero(good & (cond < 1e6))
+    if modal.size:
+        W = np.linalg.solve(V[modal], M[modal].astype(complex))  # (b, n, m)
+        vn = np.linalg.norm(V[modal], axis=1)  # |v_k|, (b, n)
+        wn = np.linalg.norm(W, axis=2)  # |w_k|, (b, n)
+        gains[modal] = np.sum(vn * wn / -lam[modal].real, axis=1)
+    for i in np.flatnonzero(good & (cond >= 1e6)):
+        slow, fast = float(-lam[i].real.max()), float(np.abs(lam[i]).max())
+        horizon = 40.0 / slow
+        steps = int(min(200000, max(400, np.ceil(horizon * fast * 20))))
+        ds = horizon / steps
+        Phi = expm(A[i] * ds)
+        Mk = M[i].copy()
+        total = 0.5 * float(np.linalg.norm(Mk))
+        for _ in range(steps):
+            Mk = Phi @ Mk
+            total += float(np.linalg.norm(Mk))
+        gains[i] = (total - 0.5 * float(np.linalg.norm(Mk))) * ds
+    return gains
+
+
+def clf_floor(
+    network: Network,
+    block: Any,
+    *,
+    controller: str,
+    control_period: float,
+    factor: float = 2.0,
+) -> float:
+    """The floor ``V_floor`` of the CLF test (see the module docstring).
+
+    ``V_floor = factor * sum_i lambda_max(P_i) r_i^2`` with the ultimate bound ``r_i`` of
+    ``|x_i|``: with the ISM ``r_i = (|E_i| + g_i) eps_i`` (``eps_i`` from :func:`sigma_band`,
+    ``E_i = B_i (C_i B_i)^-1``, ``g_i`` the L1 gain of ``e^{A_i s} A_i E_i``); without it
+    ``r_i = Gamma_i int |e^{A_i s} B_i| ds``. ``A_i = F_i[:, :n]`` is the data-based closed
+    loop at the origin (eq. ``lemma_closed``). Returns ``inf`` when an ``A_i`` is not Hurwitz.
+    With the ISM the floor scales like ``(h (Theta + Gamma))^2``: halving the sampling period
+    quarters it.
+    """
+    arr = _design_arrays(network, block, "ism" if controller == "ism" else "iss_only")
+    n = network.n_states
+    A = arr["F"][:, :, :n]
+    if not np.isfinite(A).all():
+        return float("inf")
+    B = arr["B_hat"]
+    lam_P = np.linalg.eigvalsh(arr["P"])[:, -1]
+    gamma = float(network.plant.gamma_bound)
+    if controller == "ism":
+        CB = np.einsum("imn,ink->imk", arr["C"], B)
+        E = B @ np.linalg.inv(CB)
+        eps = sigma_band(network, block, control_period=control_period)
+        g = _l1_gain(A, A @ E)
+        r = (np.linalg.norm(E, 2, axis=(1, 2)) + g) * eps
+    else:
+        if not np.isfinite(B).all():
+            return float("inf")
+        r = gamma * _l1_gain(A, B)
+    return float(factor * np.sum(lam_P * r**2))
+
+
+def transient_mismatch(network: Network, block: Any, X: np.ndarray) -> np.ndarray:
+    """``|C_i (f_i(x_i) + B_i K_i Z_i(x_i) - F_i Z_i(x_i))|`` per subsystem at states ``X``.
+
+    The sliding-variable dynamics are ``sigma_i' = C_i B_i (u^ISM + gamma_i) + delta_i`` with
+    this ``delta_i``: zero when the data-based closed loop of eq. ``lemma_closed`` equals the true
+    closed loop (Lemma 1's ``I = Delta G`` exactly). Lemma 3's reachability argument holds
+    while ``|delta_i|`` stays below the margin ``eta_i`` (:func:`ism_margin`); residuals of
+    ``Delta G = I`` are multiplied by ``Z(x)`` (e.g. ``x1**2 = 2.5e11`` at ``|x| = 5e5``).
+    Uses the true plant: a diagnostic of the simulation, unavailable to the designer.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+    """
+    arr = _design_arrays(network, block, "ism")
+    X = np.asarray(X, float)
+    plant = Plant(network.plant)
+    Z = network.dictionary.transform(X)
+    u = np.einsum("imz,iz->im", arr["K"], Z)
+    true = plant.f(X) + u @ plant.B.T
+    d = np.einsum("imn,in->im", arr["C"], true - np.einsum("inz,iz->in", arr["F"], Z))
+    return np.linalg.norm(d, axis=1)
+
+
+def ism_margin(network: Network, block: Any) -> np.ndarray:
+    """``eta_i = Theta_i lambda_min(sym C_i B_i) - Gamma_i |C_i B_i|`` (proof of Lemma 3).
+
+    With ``B_i`` the data-based estimate of eq. ``lemma_B``; 0.1 for the paper's numbers.
+    """
+    from ddism_lab.design.ism import ism_margin_batch
+
+    arr = _design_arrays(network, block, "ism")
+    CB = np.einsum("imn,ink->imk", arr["C"], arr["B_hat"])
+    return ism_margin_batch(CB, arr["Theta"], np.full(len(CB), network.plant.gamma_bound))

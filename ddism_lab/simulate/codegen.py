@@ -1,0 +1,675 @@
+"""Source of the fused simulation kernel, generated from the validated expressions."""
+
+from __future__ import annotations
+
+import ast
+import copy
+import inspect
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ddism_lab.dictionary import Dictionary
+from ddism_lab.expressions import SCALAR_HELPERS
+from ddism_lab.plant import Plant, PlantSpec
+from ddism_lab.simulate.params import kernel_arguments
+from ddism_lab.simulate.rng import rng_source
+
+log = logging.getLogger("ddism_lab")
+
+
+# sin/cos of |x| <= pi/4 inline: the kernels of fdlibm/musl (__sin, __cos; < 1 ulp, so within an
+# ulp of libm), libm otherwise. On the paper's plant this saves the sincos call of cos(x1 x2) and
+# sin(x1 x2) for every subsystem and step once |x1 x2| <= pi/4 (about 15% of a ring step). The
+# inline log of fdlibm needs a division and was not faster than libm's; exp/log stay libm calls.
+_FAST_TRIG_SOURCE = """
+@njit(cache=True, error_model="numpy", inline="always")
+def _fast_sin(x):
+    if abs(x) <= 0.7853981633974483:
+        z = x * x
+        w = z * z
+        r = 8.33333333332248946124e-03 + z * (-1.98412698298579493134e-04
+            + z * 2.75573137070700676789e-06) + z * w * (-2.50507602534068634195e-08
+            + z * 1.58969099521155010221e-10)
+        return x + z * x * (-1.66666666666666324348e-01 + z * r)
+    return math.sin(x)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _fast_cos(x):
+    if abs(x) <= 0.7853981633974483:
+        z = x * x
+        w = z * z
+        r = z * (4.16666666666666019037e-02 + z * (-1.38888888888741095749e-03
+            + z * 2.48015872894767294178e-05)) + w * w * (-2.75573143513906633035e-07
+            + z * (2.08757232129817482790e-09 + z * -1.13596475577881948265e-11))
+        hz = 0.5 * z
+        w = 1.0 - hz
+        return w + (((1.0 - w) - hz) + z * r)
+    return math.cos(x)
+"""
+
+
+def _math_call(node: ast.AST, names: tuple[str, ...], n_args: int) -> bool:
+    """Whether ``node`` is ``math.<name>(...)`` with one of ``names`` and ``n_args`` arguments."""
+    f = getattr(node, "func", None)
+    return (
+        isinstance(node, ast.Call)
+        and isinstance(f, ast.Attribute)
+        and isinstance(f.value, ast.Name)
+        and f.value.id == "math"
+        and f.attr in names
+        and len(node.args) == n_args
+    )
+
+
+class _Square(ast.NodeTransformer):
+    """Small integer powers as products: ``math.pow(a, 2.0)`` -> ``a * a`` (exact, like
+    numpy's fast path), ``3.0`` -> ``a * a * a`` and ``4.0`` -> ``(a * a) * (a * a)`` (within
+    an ulp or two of ``pow``, several times faster)."""
+
+    def visit_Call(self, node: ast.Call) -> ast.AST:
+        node = self.generic_visit(node)  # type: ignore[assignment]
+        if (
+            _math_call(node, ("pow",), 2)
+            and isinstance(node.args[1], ast.Constant)
+            and node.args[1].value in (2.0, 3.0, 4.0)
+        ):
+            a = node.args[0]
+
+            def sq() -> ast.BinOp:
+                return ast.BinOp(left=copy.deepcopy(a), op=ast.Mult(), right=copy.deepcopy(a))
+
+            p = node.args[1].value
+            if p == 2.0:
+                return sq()
+            if p == 3.0:
+                return ast.BinOp(left=sq(), op=ast.Mult(), right=copy.deepcopy(a))
+            return ast.BinOp(left=sq(), op=ast.Mult(), right=sq())
+        return node
+
+
+class _FastTrig(ast.NodeTransformer):
+    """``math.sin``/``math.cos`` -> the inline ``_fast_sin``/``_fast_cos`` of the generated
+    module (``_FAST_TRIG_SOURCE``: fdlibm's kernels for ``|x| <= pi/4``, libm beyond)."""
+
+    def visit_Call(self, node: ast.Call) -> ast.AST:
+        node = self.generic_visit(node)  # type: ignore[assignment]
+        if _math_call(node, ("sin", "cos"), 1):
+            return ast.Call(
+                func=ast.Name(id=f"_fast_{node.func.attr}", ctx=ast.Load()),
+                args=node.args,
+                keywords=[],
+            )
+        return node
+
+
+class _Hoist(ast.NodeTransformer):
+    """Replace repeated sub-expressions by temporaries (common-subexpression elimination)."""
+
+    def __init__(self, counts: dict[str, int], memo: dict[str, str], lines: list[str], prefix: str):
+        self.counts, self.memo, self.lines, self.prefix = counts, memo, lines, prefix
+
+    def _hoist(self, node: ast.AST) -> ast.AST:
+        key = ast.dump(node)
+        if key in self.memo:
+            return ast.Name(id=self.memo[key], ctx=ast.Load())
+        node = self.generic_visit(node)
+        if self.counts.get(key, 0) >= 2:
+            name = f"{self.prefix}{len(self.memo)}"
+            self.lines.append(f"{name} = {ast.unparse(node)}")
+            self.memo[key] = name
+            return ast.Name(id=name, ctx=ast.Load())
+        return node
+
+    visit_Call = visit_BinOp = visit_UnaryOp = _hoist
+
+
+def _cse(targets: Sequence[tuple[str, str]], prefix: str, *, fast_trig: bool = False) -> list[str]:
+    """Straight-line code assigning each ``(name, math-source)`` with shared temporaries.
+
+    ``fast_trig`` calls the generated module's inline ``_fast_sin``/``_fast_cos`` instead of
+    ``math.sin``/``math.cos`` (see ``_FAST_TRIG_SOURCE``).
+
+    Examples
+    --------
+    >>> for line in _cse([("a", "math.cos((x1 * x2))"), ("b", "(math.cos((x1 * x2)) + 1.0)")],
+    ...                  "_c"):
+    ...     print(line)
+    _c0 = x1 * x2
+    _c1 = math.cos(_c0)
+    a = _c1
+    b = _c1 + 1.0
+    """
+    trees = []
+    for _, src in targets:
+        tree = ast.parse(src, mode="eval").body
+        tree = _Square().visit(tree)
+        if fast_trig:
+            tree = _FastTrig().visit(tree)
+        trees.append(ast.fix_missing_locations(tree))
+    counts: dict[str, int] = {}
+    for tree in trees:
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Call | ast.BinOp | ast.UnaryOp):
+                k = ast.dump(node)
+                counts[k] = counts.get(k, 0) + 1
+    memo: dict[str, str] = {}
+    lines: list[str] = []
+    hoist = _Hoist(counts, memo, lines, prefix)
+    outs = []
+    for (name, _), tree in zip(targets, trees, strict=True):
+        outs.append(f"{name} = {ast.unparse(hoist.visit(tree))}")
+    return lines + outs
+
+
+def _lin(coeffs: Sequence[float], names: Sequence[str]) -> str:
+    """``sum c_k * name_k`` with literal coefficients, skipping zeros (``"0.0"`` if empty)."""
+    terms = []
+    for c, name in zip(coeffs, names, strict=True):
+        if c == 0.0:
+            continue
+        if c == 1.0:
+            terms.append(name)
+        elif c == -1.0:
+            terms.append(f"(-{name})")
+        else:
+            terms.append(f"{c!r} * {name}")
+    return " + ".join(terms) if terms else "0.0"
+
+
+@dataclass(frozen=True)
+class _KernelSpec:
+    """Everything the generated code depends on (its hash names the cached module)."""
+
+    n: int
+    m: int
+    z: int
+    f_src: tuple[str, ...]
+    dict_src: tuple[str, ...]
+    gamma_src: tuple[str, ...]
+    gamma_mode: str  # "global" (x-free, once per step) | "local" (depends on x)
+    B: tuple[tuple[float, ...], ...]
+    pattern: tuple[tuple[float, ...], ...]
+
+    @classmethod
+    def build(cls, plant: PlantSpec, dictionary: Dictionary, pattern: np.ndarray) -> _KernelSpec:
+        p = Plant(plant)
+        f_src = tuple(e.to_source("math") for e in p._f)
+        gam = p._gamma
+        # x-free perturbations (the paper's 20 sin(100 t)) are evaluated once per step
+        mode = "global" if all(e.free_variables <= {"t"} for e in gam) else "local"
+        return cls(
+            n=plant.n_states,
+            m=plant.n_inputs,
+            z=dictionary.n_features,
+            f_src=f_src,
+            dict_src=tuple(e.to_source("math") for e in dictionary.expressions),
+            gamma_src=tuple(e.to_source("math") for e in gam),
+            gamma_mode=mode,
+            B=tuple(tuple(float(v) for v in row) for row in np.asarray(plant.B, float)),
+            pattern=tuple(tuple(float(v) for v in row) for row in np.asarray(pattern, float)),
+        )
+
+    @property
+    def layout(self) -> dict[str, int]:
+        """Offsets of the packed per-subsystem parameter row ``PR[i]``."""
+        n, m, z = self.n, self.m, self.z
+        off = {"K": 0, "CF": m * z, "C": 2 * m * z}
+        off["Theta"] = off["C"] + m * n
+        off["L"] = off["Theta"] + 1
+        return off
+
+
+_KERNEL_VERSION = "7"
+
+
+class _Emitter:
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+        self.level = 0
+
+    def __call__(self, *lines: str) -> None:
+        for line in lines:
+            self.lines.append("    " * self.level + line if line else "")
+
+    def indent(self) -> _Emitter:
+        self.level += 1
+        return self
+
+    def dedent(self) -> None:
+        self.level -= 1
+
+    def __enter__(self) -> _Emitter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.dedent()
+
+
+def _gen_coupling(e: _Emitter, sp: _KernelSpec, src: str) -> None:
+    n = sp.n
+    e("if _all_to_all:")
+    with e.indent():
+        for a in range(n):
+            e(f"_y{a} = _a2a_weight * (_S[{a}] - {src}[_i, {a}])")
+    e("else:")
+    with e.indent():
+        for a in range(n):
+            e(f"_y{a} = 0.0")
+        e("for _e in range(_indptr[_i], _indptr[_i + 1]):")
+        with e.indent():
+            e("_j = _indices[_e]", "_w = _weights[_e]")
+            for a in range(n):
+                e(f"_y{a} += _w * {src}[_j, {a}]")
+    # D_i w_i = pattern @ y_i (shared by the plant and the transient function)
+    ys = [f"_y{b}" for b in range(n)]
+    for a in range(n):
+        e(f"_dw{a} = {_lin(sp.pattern[a], ys)}")
+
+
+def _gen_gamma_local(e: _Emitter, sp: _KernelSpec, goff: str) -> None:
+    """Per-subsystem perturbation ``_g{c}`` (``_gp{c}`` holds x-dependent plant values)."""
+    m = sp.m
+    e("if _perturbation == 1:")
+    with e.indent():
+        for c in range(m):
+            e(f"_g{c} = _gp{c}" if sp.gamma_mode == "local" else f"_g{c} = _gg[{goff} + {c}]")
+    e("elif _perturbation == 2:")
+    with e.indent():
+        for c in range(m):
+            e(
+                f"_g{c} = _amplitude * (_gg[{goff}] * _CPH[_i, {c}] + _gg[{goff} + 1] * _SPH[_i, {c}])"
+            )
+    e("elif _perturbation == 3:")
+    with e.indent():
+        for c in range(m):
+            e(f"_g{c} = _G[_i, {c}]")
+    e("elif _perturbation == 4:")
+    with e.indent():
+        for c in range(m):
+            e(f"_g{c} = _gg[{goff} + {c}]")
+    e("else:")
+    with e.indent():
+        for c in range(m):
+            e(f"_g{c} = 0.0")
+
+
+def _gen_plant_block(e: _Emitter, sp: _KernelSpec, *, with_dict: bool, tag: str) -> None:
+    """CSE'd plant drift ``_f{a}`` (+ dictionary ``_z{k}``) (+ local gamma ``_gp{c}``)."""
+    n = sp.n
+    targets = [(f"_f{a}", s) for a, s in enumerate(sp.f_src)]
+    if with_dict:
+        targets += [(f"_z{n + k}", s) for k, s in enumerate(sp.dict_src)]
+    if sp.gamma_mode == "local":
+        targets += [(f"_gp{c}", s) for c, s in enumerate(sp.gamma_src)]
+    e(*_cse(targets, f"_t{tag}_", fast_trig=True))
+    if with_dict:
+        for a in range(n):
+            e(f"_z{a} = x{a + 1}")
+
+
+def _gen_derivative(e: _Emitter, sp: _KernelSpec) -> None:
+    """``x' = f(x) + B (u + gamma) + D w`` (zero coefficients skipped, left to right)."""
+    n, m = sp.n, sp.m
+    ug = [f"(_u{c} + _g{c})" for c in range(m)]
+    for a in range(n):
+        parts = [f"_f{a}"]
+        bterm = _lin(sp.B[a], ug)
+        if bterm != "0.0":
+            parts.append(bterm)
+        if any(v != 0.0 for v in sp.pattern[a]):
+            parts.append(f"_dw{a}")
+        e(f"_d{a} = " + " + ".join(parts))
+
+
+def _gen_controller(e: _Emitter, sp: _KernelSpec) -> None:
+    """At a control instant: ``u* = K Z``, sigma, ``u^ISM`` and the ``zeta`` update."""
+    n, m, z = sp.n, sp.m, sp.z
+    lay = sp.layout
+    zs = [f"_z{k}" for k in range(z)]
+    for c in range(m):
+        e(f"_u{c} = " + " + ".join(f"_PR[_i, {lay['K'] + c * z + k}] * {zs[k]}" for k in range(z)))
+    e("if _ism:")
+    with e.indent():
+        _gen_sigma(e, sp)
+        _gen_ism_law(e, sp)
+        e("if _commit:")
+        with e.indent():
+            for c in range(m):
+                # eq. transient_new: zeta' = -C (F Z(x) + D w)
+                cf = " + ".join(f"_PR[_i, {lay['CF'] + c * z + k}] * {zs[k]}" for k in range(z))
+                cd = " + ".join(f"_PR[_i, {lay['C'] + c * n + a}] * _dw{a}" for a in range(n))
+                e(f"_Zeta[_i, {c}] = _Zeta[_i, {c}] - _h * (({cf}) + ({cd}))")
+    e("if _commit:")
+    with e.indent():
+        for c in range(m):
+            e(f"_U[_i, {c}] = _u{c}")
+
+
+def _gen_sigma(e: _Emitter, sp: _KernelSpec) -> None:
+    n, m = sp.n, sp.m
+    lay = sp.layout
+    for c in range(m):
+        cx = " + ".join(f"_PR[_i, {lay['C'] + c * n + a}] * x{a + 1}" for a in range(n))
+        e(f"_s{c} = {cx} + _Zeta[_i, {c}]")
+
+
+def _gen_ism_law(e: _Emitter, sp: _KernelSpec) -> None:
+    """eq. ISM_U: unit vector (sign for m = 1), optional boundary layer."""
+    m = sp.m
+    th = f"_PR[_i, {sp.layout['Theta']}]"
+    if m == 1:
+        e("if _phi == 0.0:")
+        with e.indent():
+            e(f"_u0 = _u0 - {th} * ((_s0 > 0.0) - (_s0 < 0.0))")
+        e("else:")
+        e.indent()
+        e("_den = abs(_s0)")
+    else:
+        e("_den = math.sqrt(" + " + ".join(f"_s{c} * _s{c}" for c in range(m)) + ")")
+    e("if _den < _phi:", "    _den = _phi")
+    e("if _den > 0.0:")
+    with e.indent():
+        for c in range(m):
+            e(f"_u{c} = _u{c} - {th} * (_s{c} / _den)")
+    if m == 1:
+        e.dedent()
+
+
+def _gen_stage1(e: _Emitter, sp: _KernelSpec, *, rk4: bool) -> None:
+    """First pass of a step: control, records, reductions and (Euler) the update."""
+    n, m = sp.n, sp.m
+    e("for _c in prange(_nch):")
+    with e.indent():
+        e("_lo = _c * _chunk", "_hi = min(_N, _lo + _chunk)")
+        e("_pms = 0.0", "_pu2 = 0.0", "_px2 = 0.0", "_pv = 0.0", "_pmx = 0.0", "_pmg = 0.0")
+        e("for _i in range(_lo, _hi):")
+        with e.indent():
+            _gen_coupling(e, sp, "_X")
+            for a in range(n):
+                e(f"x{a + 1} = _X[_i, {a}]")
+            e("t = _t")
+            for c in range(m):
+                e(f"_s{c} = 0.0")
+            e("if _is_ctrl:")
+            with e.indent():
+                _gen_plant_block(e, sp, with_dict=True, tag="c")
+                _gen_controller(e, sp)
+            e("else:")
+            with e.indent():
+                _gen_plant_block(e, sp, with_dict=False, tag="h")
+                for c in range(m):
+                    e(f"_u{c} = _U[_i, {c}]")
+                e("if _ism:")
+                with e.indent():
+                    _gen_sigma(e, sp)
+            _gen_gamma_local(e, sp, "0")
+            _gen_derivative(e, sp)
+            e("if _commit:")
+            with e.indent():
+                for a in range(n):
+                    if rk4:
+                        e(f"_Acc[_i, {a}] = _d{a}", f"_XA[_i, {a}] = x{a + 1} + _hdt * _d{a}")
+                    else:
+                        e(f"_Xn[_i, {a}] = x{a + 1} + _dt * _d{a}")
+            # reductions (every step) -------------------------------------------------
+            e("_pms = max(_pms, " + " + ".join(f"_s{c} * _s{c}" for c in range(m)) + ")")
+            e("_pu2 += " + " + ".join(f"_u{c} * _u{c}" for c in range(m)))
+            e("if _need_x2:")
+            with e.indent():
+                e("_px2 += " + " + ".join(f"x{a + 1} * x{a + 1}" for a in range(n)))
+            e("if _is_rec:")
+            with e.indent():
+                e("_pmg = max(_pmg, " + " + ".join(f"_g{c} * _g{c}" for c in range(m)) + ")")
+                terms = []
+                for a in range(n):
+                    for b in range(n):
+                        terms.append(f"_P[_i, {a * n + b}] * x{a + 1} * x{b + 1}")
+                e("_pv += " + " + ".join(terms))
+                for a in range(n):
+                    e(f"_q = abs(x{a + 1})", "if _q > _pmx:", "    _pmx = _q")
+                e("_slot = _rep_slot[_i]")
+                e("if _slot >= 0:")
+                with e.indent():
+                    for a in range(n):
+                        e(f"_rec_x[_r, _slot, {a}] = x{a + 1}")
+                    for c in range(m):
+                        e(f"_rec_sigma[_r, _slot, {c}] = _s{c}", f"_rec_u[_r, _slot, {c}] = _u{c}")
+        e(
+            "_part[_c, 0] = _pms",
+            "_part[_c, 1] = _pu2",
+            "_part[_c, 2] = _px2",
+            "_part[_c, 3] = _pv",
+            "_part[_c, 4] = _pmx",
+            "_part[_c, 5] = _pmg",
+        )
+
+
+def _gen_stage(e: _Emitter, sp: _KernelSpec, src: str, tvar: str, goff: str, write: str) -> None:
+    """RK4 stages 2-4 (plant only, held input)."""
+    n, m = sp.n, sp.m
+    e("for _c in prange(_nch):")
+    with e.indent():
+        e("_lo = _c * _chunk", "_hi = min(_N, _lo + _chunk)")
+        e("for _i in range(_lo, _hi):")
+        with e.indent():
+            _gen_coupling(e, sp, src)
+            for a in range(n):
+                e(f"x{a + 1} = {src}[_i, {a}]")
+            e(f"t = {tvar}")
+            _gen_plant_block(e, sp, with_dict=False, tag="s")
+            for c in range(m):
+                e(f"_u{c} = _U[_i, {c}]")
+            _gen_gamma_local(e, sp, goff)
+            _gen_derivative(e, sp)
+            for a in range(n):
+                e(f"_x0{a} = _X[_i, {a}]")
+            for line in write.splitlines():
+                for a in range(n):
+                    e(line.replace("{a}", str(a)))
+
+
+def _gen_globals(e: _Emitter, sp: _KernelSpec, src: str, tvar: str, goff: str) -> None:
+    """Per-stage quantities shared by all subsystems: all-to-all sums, global gamma."""
+    n = sp.n
+    e("if _all_to_all:")
+    with e.indent():
+        for a in range(n):
+            e(f"_S[{a}] = 0.0")
+        e("for _i in range(_N):")
+        with e.indent():
+            for a in range(n):
+                e(f"_S[{a}] += {src}[_i, {a}]")
+    e(f"t = {tvar}")
+    _gen_globals_gamma_only(e, sp, "t", goff)
+
+
+def _gen_kernel(e: _Emitter, sp: _KernelSpec, name: str, *, rk4: bool) -> None:
+    m = sp.m
+    args = kernel_arguments()
+    e(f"def {name}(")
+    for k in range(0, len(args), 8):
+        e("        " + ", ".join(args[k : k + 8]) + ",")
+    e("):")
+    with e.indent():
+        e('"""Advance the network by _n_steps steps (generated; see ddism_lab.simulate)."""')
+        e(
+            "_n_iter = _n_steps + _record_final",
+            "_X0 = _X",
+            "_N = _X.shape[0]",
+            "_nch = (_N + _chunk - 1) // _chunk",
+            "_hdt = 0.5 * _dt",
+            "_dt6 = _dt / 6.0",
+            "_swapped = False",
+            "_r = 0",
+        )
+        e("for _s_ in range(_n_iter):")
+        with e.indent():
+            e(
+                "_k = _step0 + _s_",
+                "_commit = _s_ < _n_steps",
+                "_t = _k * _dt",
+                "_is_ctrl = (_k % _control_every) == 0",
+                "_is_rec = ((_k % _decimate) == 0) or (_k == _k_final)",
+                "if not _commit and not _is_rec:",
+                "    break",
+                "_need_x2 = _is_rec or _k >= _tail",
+                "if _perturbation == 3 and ((_k % _hold) == 0 or _s_ == 0):",
+                "    _qh = _k // _hold",
+                "    for _i in range(_N):",
+            )
+            for c in range(m):
+                e(
+                    f"        _G[_i, {c}] = _amplitude * (2.0 * _uniform(_key[0], _gid[_i], {c}, _qh) - 1.0)"
+                )
+            _gen_globals(e, sp, "_X", "_t", "0")
+            if rk4:
+                e("if _commit:")
+                with e.indent():
+                    e("t = _t + _hdt")
+                    _gen_globals_gamma_only(e, sp, "_t + _hdt", str(max(m, 2)))
+                    e("t = _t + _dt")
+                    _gen_globals_gamma_only(e, sp, "_t + _dt", str(2 * max(m, 2)))
+            _gen_stage1(e, sp, rk4=rk4)
+            e(
+                "_ms = 0.0",
+                "_su = 0.0",
+                "_sx = 0.0",
+                "_sv = 0.0",
+                "_mx = 0.0",
+                "_mg = 0.0",
+                "for _c in range(_nch):",
+                "    _su += _part[_c, 1]",
+                "    _sx += _part[_c, 2]",
+                "    _sv += _part[_c, 3]",
+                "    if _part[_c, 0] > _ms:",
+                "        _ms = _part[_c, 0]",
+                "    if _part[_c, 4] > _mx:",
+                "        _mx = _part[_c, 4]",
+                "    if _part[_c, 5] > _mg:",
+                "        _mg = _part[_c, 5]",
+                "if _ms > _acc[1]:",
+                "    _acc[1] = _ms",
+                "if _k >= _first_sigma and _ms > _acc[0]:",
+                "    _acc[0] = _ms",
+                "if _mg > _acc[5]:",
+                "    _acc[5] = _mg",
+                "if _k >= _tail:",
+                "    _acc[3] += _sx",
+                "    _acc[4] += 1.0",
+                "if _is_rec:",
+                "    _rec_step[_r] = _k",
+                "    _rec_agg[_r, 0] = _sv",
+                "    _rec_agg[_r, 1] = math.sqrt(_sx)",
+                "    _rec_agg[_r, 2] = _mx",
+                "    _rec_agg[_r, 3] = math.sqrt(_ms)",
+                "    _rec_agg[_r, 4] = math.sqrt(_su / _N)",
+                "    _r += 1",
+                "if not _commit:",
+                "    break",
+                "_acc[2] += _su",
+            )
+            if rk4:
+                g1, g2 = str(max(m, 2)), str(2 * max(m, 2))
+                _gen_globals_sums(e, sp, "_XA")
+                _gen_stage(
+                    e,
+                    sp,
+                    "_XA",
+                    "_t + _hdt",
+                    g1,
+                    "_Acc[_i, {a}] += 2.0 * _d{a}\n_XB[_i, {a}] = _x0{a} + _hdt * _d{a}",
+                )
+                _gen_globals_sums(e, sp, "_XB")
+                _gen_stage(
+                    e,
+                    sp,
+                    "_XB",
+                    "_t + _hdt",
+                    g1,
+                    "_Acc[_i, {a}] += 2.0 * _d{a}\n_XA[_i, {a}] = _x0{a} + _dt * _d{a}",
+                )
+                _gen_globals_sums(e, sp, "_XA")
+                _gen_stage(
+                    e,
+                    sp,
+                    "_XA",
+                    "_t + _dt",
+                    g2,
+                    "_Xn[_i, {a}] = _x0{a} + _dt6 * (_Acc[_i, {a}] + _d{a})",
+                )
+            e("_X, _Xn = _Xn, _X", "_swapped = not _swapped")
+        e("if _swapped:")
+        with e.indent():
+            e("_X0[:, :] = _X[:, :]")
+        e("return _r")
+
+
+def _gen_globals_gamma_only(e: _Emitter, sp: _KernelSpec, tvar: str, goff: str) -> None:
+    m = sp.m
+    if sp.gamma_mode == "global":
+        e("if _perturbation == 1:")
+        with e.indent():
+            e(*_cse([(f"_gg[{goff} + {c}]", s) for c, s in enumerate(sp.gamma_src)], "_tg_"))
+    e("if _perturbation == 2:")
+    with e.indent():
+        e(
+            f"_gg[{goff}] = math.sin(_omega * ({tvar}))",
+            f"_gg[{goff} + 1] = math.cos(_omega * ({tvar}))",
+        )
+    e("elif _perturbation == 4:")
+    with e.indent():
+        for c in range(m):
+            e(f"_gg[{goff} + {c}] = _amplitude if ({tvar}) >= _t_step else 0.0")
+
+
+def _gen_globals_sums(e: _Emitter, sp: _KernelSpec, src: str) -> None:
+    e("if _all_to_all:")
+    with e.indent():
+        for a in range(sp.n):
+            e(f"_S[{a}] = 0.0")
+        e("for _i in range(_N):")
+        with e.indent():
+            for a in range(sp.n):
+                e(f"_S[{a}] += {src}[_i, {a}]")
+
+
+def _helpers_source() -> str:
+    parts = []
+    for name, fn in SCALAR_HELPERS.items():
+        src = inspect.getsource(fn)
+        parts.append('@njit(cache=True, error_model="numpy")\n' + src)
+        assert src.startswith(f"def {name}(")
+    return "\n\n".join(parts)
+
+
+def _generate_module_source(sp: _KernelSpec) -> str:
+    """Source of the generated kernel module for ``sp``."""
+    e = _Emitter()
+    e(
+        f'"""Generated by ddism_lab.simulate (kernel version {_KERNEL_VERSION}); do not edit.',
+        "",
+        f"plant f: {list(sp.f_src)}",
+        f"dictionary terms: {list(sp.dict_src)}",
+        f"gamma ({sp.gamma_mode}): {list(sp.gamma_src)}",
+        '"""',
+        "import math",
+        "",
+        "import numpy as np",
+        "from numba import njit, prange",
+        "",
+    )
+    e(*rng_source().splitlines())
+    e(*_FAST_TRIG_SOURCE.splitlines())
+    e("", *_helpers_source().splitlines(), "")
+    for name, rk4 in (("advance_euler", False), ("advance_rk4", True)):
+        for suffix in ("", "_par"):
+            _gen_kernel(e, sp, f"_{name}{suffix}_py", rk4=rk4)
+            e("")
+    for name in ("advance_euler", "advance_rk4"):
+        e(f'{name} = njit(cache=True, error_model="numpy")(_{name}_py)')
+        e(f'{name}_par = njit(cache=True, error_model="numpy", parallel=True)(_{name}_par_py)')
+    return "\n".join(e.lines) + "\n"

@@ -1,0 +1,570 @@
+"""``simulate``: one scenario of the closed loop, streamed block by block.
+
+:func:`simulate` reads as its steps: validate the arguments (:class:`_Run`), lay the design
+out in storage order (:func:`~ddism_lab.simulate.context._build_context`), set up the state,
+the schedule and the bounds the run is checked against, make the engine, advance block by
+block (streaming a :class:`~ddism_lab.recorders.base.SimChunk` per block) and summarise.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ddism_lab.network import Network
+from ddism_lab.recorders.base import SimChunk
+from ddism_lab.simulate.bounds import clf_floor, ism_margin, sigma_band, transient_mismatch
+from ddism_lab.simulate.codegen import _KernelSpec
+from ddism_lab.simulate.context import _build_context, _Context
+from ddism_lab.simulate.engines import Engine, _dot_seq, make_engine
+from ddism_lab.simulate.params import AGGREGATES, DesignArrays, Records, Schedule, State, Window
+from ddism_lab.simulate.rng import _stream_key, _uniform_np, draw_initial_states
+from ddism_lab.simulate.settings import (
+    _PERT_CODE,
+    CONTROLLERS,
+    ENGINES,
+    INTEGRATORS,
+    PerturbationSettings,
+    SimConfigError,
+    _box,
+    _choice,
+    _integer,
+    _number,
+    _representative_rows,
+    _steps_of,
+)
+
+__all__ = ["SimResult", "simulate"]
+
+log = logging.getLogger("ddism_lab")
+
+_CHUNK = 256  # rows per chunk of the kernel's (parallel) reductions
+
+
+@dataclass
+class SimResult:
+    """Outcome of one scenario.
+
+    Attributes
+    ----------
+    scenario : str
+        Label.
+    controller : str
+        ``"ism"`` or ``"iss_only"``.
+    metrics : dict
+        See :func:`simulate`.
+    x_final : ndarray, shape (N, n)
+        State at the last simulated step.
+    zeta_final : ndarray, shape (N, m)
+        Transient function at the last step (zeros without the ISM).
+    status : str
+        ``"ok"`` or ``"diverged"``.
+    message : str
+        Empty, or what went wrong and what to try.
+    """
+
+    scenario: str
+    controller: str
+    metrics: dict
+    x_final: np.ndarray
+    zeta_final: np.ndarray
+    status: str = "ok"
+    message: str = ""
+
+
+def simulate(
+    network: Network,
+    block: Any,
+    *,
+    scenario: str = "ism",
+    controller: str | None = None,
+    x0: np.ndarray | float | Sequence[float],
+    horizon: float,
+    dt: float = 1e-4,
+    control_period: float | None = None,
+    integrator: str = "euler",
+    engine: str = "numba",
+    perturbation: PerturbationSettings | Mapping | str | None = None,
+    boundary_layer: float = 0.0,
+    representatives: int | Sequence[int] = 10,
+    decimate: int = 10,
+    block_steps: int = 2000,
+    seed: int = 0,
+    draw: int = 0,
+    kappa: float | None = None,
+    clf_floor_factor: float = 2.0,
+    converge_tol: float = 0.05,
+    divergence_threshold: float = 1e100,
+    threads: int = 1,
+    callbacks: Sequence[Callable[[SimChunk], None]] = (),
+) -> SimResult:
+    """Simulate the coupled network under the designed controllers.
+
+    Parameters
+    ----------
+    network : Network
+        The true plant, dictionary and interconnection.
+    block : DesignBlock
+        The design: ``K`` (eq. ``lemma_u``), ``F`` (eq. ``lemma_closed``), ``C``, ``Theta``
+        (eq. ``Theta``), ``P`` and ``B_hat`` (eq. ``lemma_B``) for every subsystem.
+    scenario : str
+        Label of the run (chunks and metrics carry it).
+    controller : {"ism", "iss_only"}, optional
+        ``u* + u^ISM`` or ``u*`` alone; defaults to ``scenario`` when that is one of the two.
+    x0 : ndarray (N, n), float or (lo, hi)
+        Initial states, or a box to draw them from (:func:`draw_initial_states` with ``seed``
+        and ``draw``).
+    horizon : float
+        Simulated time (s); ``ceil(horizon / dt)`` steps.
+    dt : float
+        Fixed integration step of the plant (s).
+    control_period : float, optional
+        Sampling period ``h`` of the controller (zero-order hold); an integer multiple of
+        ``dt``; default ``dt``.
+    integrator : {"euler", "rk4"}
+        Plant integrator.
+    engine : {"numba", "numpy"}
+        Fused compiled kernel or the plain numpy reference.
+    perturbation : PerturbationSettings, mapping or str, optional
+        Default: the plant's own ``gamma`` (``kind="plant"``).
+    boundary_layer : float
+        ``phi > 0`` replaces ``sigma / |sigma|`` by ``sigma / max(|sigma|, phi)`` (beyond the
+        paper); 0 is the paper's law.
+    representatives : int or sequence of int
+        How many subsystems to stream (spread evenly over the network), or their indices.
+    decimate : int
+        Stream every ``decimate``-th step (and always the last one).
+    block_steps : int
+        Steps per streamed block (bounds memory; results do not depend on it).
+    seed, draw : int
+        Root seed (initial states, perturbation streams) and initial-state draw.
+    kappa : float, optional
+        Decay rate of the network CLF (``NetworkCertificate.kappa``) for ``clf_bound_ok``.
+    clf_floor_factor : float
+        Safety factor of :func:`clf_floor`.
+    converge_tol : float
+        ``converged`` means ``max |x_ij(T)| <= converge_tol``.
+    divergence_threshold : float
+        A state beyond it (or NaN/inf) stops the run as diverged.
+    threads : int
+        Numba threads (>1 uses the parallel kernel: bitwise identical results thanks to fixed
+        chunked reductions; one OpenMP barrier per step, so it only pays on otherwise idle
+        cores: oversubscription can make it 10x slower, ``OMP_WAIT_POLICY=passive`` helps).
+    callbacks : sequence of callable
+        Each receives every :class:`~ddism_lab.recorders.base.SimChunk` in time order.
+
+    Returns
+    -------
+    SimResult
+        ``metrics`` holds: ``final_norm_inf``, ``final_norm``, ``V0``, ``V_final``,
+        ``clf_bound_ok`` (None without ``kappa``), ``clf_floor``, ``clf_max_ratio``
+        (max of ``V / (V0 e^{-kappa t} + floor)``), ``max_abs_sigma``,
+        ``max_abs_sigma_after_first_step`` (from the first controller update on; equal when
+        ``sigma(0) = 0``), ``sigma_band`` (max of :func:`sigma_band`), ``rms_last_second``
+        (RMS of all state components over the last second, every step), ``control_effort``
+        (``(1/N) int sum_i |u_i|^2 dt``), ``max_abs_gamma`` (over the recorded steps),
+        ``transient_mismatch_x0`` and
+        ``ism_margin`` (max of :func:`transient_mismatch` at ``x(0)`` and min of
+        :func:`ism_margin`: the band can only hold while the first stays below the second),
+        ``steps``, ``wall_s``, ``compile_s`` (kernel compile/load, inside ``wall_s``),
+        ``subsystem_steps_per_s`` (excluding it), ``converged``, ``diverged``, ``status``,
+        ``message`` and the run settings.
+
+    Raises
+    ------
+    SimConfigError
+        For invalid settings (the message names the key).
+    SimulationError
+        When a subsystem has no usable design.
+    """
+    t_start = time.perf_counter()
+    run = _Run.validate(
+        network, scenario=scenario, controller=controller, x0=x0, horizon=horizon, dt=dt,
+        control_period=control_period, integrator=integrator, engine=engine,
+        perturbation=perturbation, boundary_layer=boundary_layer,
+        representatives=representatives, decimate=decimate, block_steps=block_steps,
+        seed=seed, draw=draw, kappa=kappa, clf_floor_factor=clf_floor_factor,
+        converge_tol=converge_tol, divergence_threshold=divergence_threshold, threads=threads,
+    )  # fmt: skip
+    ctx = _build_context(network, block, run.controller, reorder=run.engine == "numba")
+    st = _initial_state(ctx, run)
+    schedule = _schedule(ctx, run)
+    checks = _Checks.of(network, block, run)
+    engine_ = make_engine(
+        run.engine,
+        ctx,
+        _KernelSpec.build(network.plant, network.dictionary, ctx.pattern),
+        _design_rows(ctx, run),
+        schedule,
+        integrator=run.integrator,
+        threads=run.threads,
+    )
+    if run.engine == "numba":
+        engine_.warm_up(st, run.rows.size)
+    t_loop = time.perf_counter()
+    outcome = _advance_blocks(engine_, st, ctx, run, checks, callbacks)
+    timing = {
+        "wall_s": time.perf_counter() - t_start,
+        "loop_s": time.perf_counter() - t_loop,
+        "compile_s": engine_.compile_s,
+    }
+    return _summarise(ctx, st, run, checks, outcome, timing)
+
+
+@dataclass(frozen=True)
+class _Run:
+    """The validated arguments of one :func:`simulate` call."""
+
+    scenario: str
+    controller: str
+    engine: str
+    integrator: str
+    dt: float
+    h: float
+    control_every: int
+    phi: float
+    decimate: int
+    block_steps: int
+    threads: int
+    clf_floor_factor: float
+    converge_tol: float
+    divergence_threshold: float
+    perturbation: PerturbationSettings
+    amplitude: float
+    hold: int
+    horizon: float
+    n_total: int
+    X0: np.ndarray
+    box: tuple[float, float] | None
+    rows: np.ndarray
+    seed: int
+    draw: int
+    kappa: float | None
+
+    @property
+    def ism(self) -> bool:
+        return self.controller == "ism"
+
+    @classmethod
+    def validate(cls, network: Network, *, x0: Any, perturbation: Any, **kw: Any) -> _Run:
+        """Check every argument (errors name the ``sim.`` key) and draw ``x(0)``."""
+        key = "sim"
+        scenario, controller = kw["scenario"], kw["controller"]
+        if controller is None:
+            if scenario not in CONTROLLERS:
+                raise SimConfigError(
+                    f"controller is required for scenario {scenario!r}; choose one of "
+                    f"{', '.join(CONTROLLERS)}"
+                )
+            controller = scenario
+        controller = _choice(controller, f"{key}.scenarios.controller", CONTROLLERS)
+        engine = _choice(kw["engine"], f"{key}.engine", ENGINES)
+        integrator = _choice(kw["integrator"], f"{key}.integrator", INTEGRATORS)
+        dt = _number(kw["dt"], f"{key}.dt", positive=True)
+        horizon = _number(kw["horizon"], f"{key}.horizon", positive=True)
+        cp = kw["control_period"]
+        h = dt if cp is None else _number(cp, f"{key}.control_period")
+        ce = _steps_of(h, dt, f"{key}.control_period", f"{key}.dt")
+        phi = _number(kw["boundary_layer"], f"{key}.boundary_layer", minimum=0.0)
+        dec = _integer(kw["decimate"], f"{key}.decimate", minimum=1)
+        bsteps = _integer(kw["block_steps"], f"{key}.block_steps", minimum=1)
+        threads = _integer(kw["threads"], f"{key}.threads", minimum=1)
+        factor = _number(kw["clf_floor_factor"], f"{key}.clf_floor_factor", positive=True)
+        tol = _number(kw["converge_tol"], f"{key}.converge_tol", positive=True)
+        thr = _number(kw["divergence_threshold"], f"{key}.divergence_threshold", positive=True)
+        if isinstance(perturbation, PerturbationSettings):
+            pert = perturbation
+        else:
+            pert = PerturbationSettings.from_config(
+                perturbation, key=f"{key}.perturbation", base=PerturbationSettings()
+            )
+        amp = pert.resolved_amplitude(float(network.plant.gamma_bound), key=f"{key}.perturbation")
+        N, n = network.n_subsystems, network.n_states
+        hold = 1
+        if pert.kind == "random":
+            hold = _steps_of(pert.hold, dt, f"{key}.perturbation.hold", f"{key}.dt")
+        seed, draw = kw["seed"], kw["draw"]
+        if isinstance(x0, np.ndarray) and x0.ndim == 2:
+            X0 = np.array(x0, dtype=np.float64, order="C")
+            if X0.shape != (N, n):
+                raise SimConfigError(
+                    f"x0 has shape {X0.shape}; the network needs (N, n) = ({N}, {n})"
+                )
+            if not np.isfinite(X0).all():
+                raise SimConfigError("x0 contains NaN or inf")
+            box = None
+        else:
+            box = _box(x0, f"{key}.x0_box")
+            X0 = draw_initial_states(N, n, box, seed=seed, draw=draw)
+        rows = _representative_rows(kw["representatives"], N, f"{key}.representatives")
+        kappa = kw["kappa"]
+        have_kappa = kappa is not None and math.isfinite(float(kappa)) and float(kappa) > 0
+        return cls(
+            scenario=scenario, controller=controller, engine=engine, integrator=integrator,
+            dt=dt, h=ce * dt, control_every=ce, phi=phi, decimate=dec, block_steps=bsteps,
+            threads=threads, clf_floor_factor=factor, converge_tol=tol,
+            divergence_threshold=thr, perturbation=pert, amplitude=amp, hold=hold,
+            horizon=horizon, n_total=max(1, math.ceil(horizon / dt - 1e-9)), X0=X0, box=box,
+            rows=rows, seed=seed, draw=draw, kappa=float(kappa) if have_kappa else None,
+        )  # fmt: skip
+
+
+def _initial_state(ctx: _Context, run: _Run) -> State:
+    """``x(0)`` in storage order, ``zeta(0) = -C x(0)`` (so ``sigma(0) = 0``) and scratch."""
+    N, n, m = ctx.N, ctx.n, ctx.m
+    X0s = np.ascontiguousarray(run.X0[ctx.order])  # storage order (see _locality_order)
+    buf = (N, n) if run.integrator == "rk4" else (1, n)
+    pert = run.perturbation
+    CPH = SPH = np.zeros((1, m))
+    if pert.kind == "sine":
+        phase = pert.phase_spread * _uniform_np(
+            _stream_key(run.seed, "phase", pert.seed),
+            np.arange(N)[:, None],
+            np.arange(m)[None, :],
+            0,
+        )
+        CPH, SPH = np.cos(phase)[ctx.order], np.sin(phase)[ctx.order]
+    return State(
+        X=X0s.copy(),
+        Xn=np.empty_like(X0s),
+        XA=np.zeros(buf),
+        XB=np.zeros(buf),
+        Acc=np.zeros(buf),
+        Zeta=-_dot_seq(ctx.C, X0s) if run.ism else np.zeros((N, m)),
+        U=np.zeros((N, m)),
+        G=np.zeros((N, m) if pert.kind == "random" else (1, m)),
+        CPH=CPH,
+        SPH=np.zeros((1, m)) if pert.kind != "sine" else SPH,
+        S=np.zeros(n),
+        gg=np.zeros(3 * max(m, 2)),
+        part=np.zeros(((N + _CHUNK - 1) // _CHUNK, 6)),
+        acc=np.zeros(6),
+        key=np.array([_stream_key(run.seed, "random", pert.seed)], dtype=np.uint64),
+    )
+
+
+def _schedule(ctx: _Context, run: _Run) -> Schedule:
+    """The fixed settings the engines read, by name."""
+    pert = run.perturbation
+    return Schedule(
+        k_final=run.n_total,
+        control_every=run.control_every,
+        decimate=run.decimate,
+        ism=run.ism,
+        all_to_all=bool(ctx.a2a),
+        perturbation=_PERT_CODE[pert.kind],
+        hold=run.hold,
+        first_sigma=run.control_every,
+        tail=max(0, run.n_total - round(1.0 / run.dt)),
+        chunk=_CHUNK,
+        dt=run.dt,
+        h=run.h,
+        phi=run.phi,
+        amplitude=run.amplitude / math.sqrt(ctx.m),
+        omega=float(pert.frequency),
+        t_step=float(pert.time),
+        a2a_weight=float(ctx.a2a_weight),
+    )
+
+
+def _design_rows(ctx: _Context, run: _Run) -> DesignArrays:
+    """The design and the interconnection in storage order, and the recorded slots."""
+    rep_slot = np.full(ctx.N, -1, np.int64)
+    rep_slot[run.rows] = np.arange(run.rows.size)
+    return DesignArrays(
+        PR=ctx.PR,
+        P=ctx.P,
+        indptr=ctx.indptr,
+        indices=ctx.indices,
+        weights=ctx.weights,
+        gid=ctx.order,
+        rep_slot=rep_slot[ctx.order],
+    )
+
+
+@dataclass(frozen=True)
+class _Checks:
+    """What the run is checked against: the CLF floor and rate, the sliding band, and (with
+    the ISM) the transient mismatch at ``x(0)`` beside the ISM margin."""
+
+    floor: float
+    band: float
+    kappa: float | None
+    mismatch: float | None
+    margin: float | None
+
+    @classmethod
+    def of(cls, network: Network, block: Any, run: _Run) -> _Checks:
+        floor = clf_floor(
+            network,
+            block,
+            controller=run.controller,
+            control_period=run.h,
+            factor=run.clf_floor_factor,
+        )
+        band = float(sigma_band(network, block, control_period=run.h).max()) if run.ism else 0.0
+        mismatch = margin = None
+        if run.ism:
+            mismatch = float(transient_mismatch(network, block, run.X0).max())
+            margin = float(ism_margin(network, block).min())
+        return cls(floor, band, run.kappa, mismatch, margin)
+
+
+@dataclass
+class _Outcome:
+    """What the block loop found."""
+
+    steps: int = 0
+    V0: float = float("nan")
+    clf_ok: bool = True
+    clf_ratio: float = 0.0
+    status: str = "ok"
+    message: str = ""
+
+
+def _n_recorded(k: int, n_adv: int, dec: int, final: bool) -> int:
+    """Recorded steps among ``k .. k + n_adv - 1`` (multiples of ``dec``) plus the final."""
+    first_mult = -(-k // dec) * dec
+    n_rec = max(0, (k + n_adv - 1 - first_mult) // dec + 1) if n_adv > 0 else 0
+    return n_rec + int(final)
+
+
+def _advance_blocks(
+    engine: Engine,
+    st: State,
+    ctx: _Context,
+    run: _Run,
+    checks: _Checks,
+    callbacks: Sequence[Callable[[SimChunk], None]],
+) -> _Outcome:
+    """Advance ``block_steps`` at a time; stream every block; stop when the state diverges."""
+    out = _Outcome()
+    n, m, R = ctx.n, ctx.m, run.rows.size
+    k = 0
+    while True:
+        n_adv = min(run.block_steps, run.n_total - k)
+        final = k + n_adv == run.n_total
+        n_rec = _n_recorded(k, n_adv, run.decimate, final)
+        rec = Records.empty(n_rec, R, n, m)
+        got = engine.advance(st, rec, Window(k, n_adv, int(final)))
+        if got != n_rec:  # pragma: no cover - internal consistency
+            raise RuntimeError(f"kernel recorded {got} steps, expected {n_rec}")
+        chunk = SimChunk(
+            scenario=run.scenario,
+            t=rec.step * run.dt,
+            step=rec.step,
+            index=run.rows.copy(),
+            x=rec.x,
+            sigma=rec.sigma,
+            u=rec.u,
+            aggregates={name: rec.agg[:, j].copy() for j, name in enumerate(AGGREGATES)},
+        )
+        _check_clf(out, chunk, k, n_rec, checks)
+        for cb in callbacks:
+            cb(chunk)
+        k += n_adv
+        out.steps = k
+        xmax = float(np.abs(st.X).max())
+        if not math.isfinite(xmax) or xmax > run.divergence_threshold:
+            out.status = "diverged"
+            out.message = (
+                f"scenario {run.scenario!r}: the state left the bound "
+                f"{run.divergence_threshold:g} (or became NaN/inf) between t="
+                f"{(k - n_adv) * run.dt:g} s and t={k * run.dt:g} s; try a smaller sim.dt, "
+                "a smaller sim.x0_box, or check the design (metrics.json)"
+            )
+            log.warning(out.message)
+            return out
+        if final:
+            return out
+
+
+def _check_clf(out: _Outcome, chunk: SimChunk, k: int, n_rec: int, checks: _Checks) -> None:
+    """``V(t) <= V(0) e^{-kappa t} + V_floor`` at the recorded steps of one block."""
+    V = chunk.aggregates["V"]
+    if k == 0 and n_rec:
+        out.V0 = float(V[0])
+    if checks.kappa is None or not n_rec:
+        return
+    bound = out.V0 * np.exp(-checks.kappa * chunk.t) + checks.floor
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = V / bound
+    out.clf_ratio = max(out.clf_ratio, float(np.nanmax(ratio)) if np.isfinite(ratio).any() else 0)
+    if not np.all(V <= bound * (1 + 1e-9)):
+        out.clf_ok = False
+
+
+def _summarise(
+    ctx: _Context, st: State, run: _Run, checks: _Checks, out: _Outcome, timing: dict
+) -> SimResult:
+    """The metrics of the run (see :func:`simulate`) and the final state in subsystem order."""
+    N, n = ctx.N, ctx.n
+    inv = np.empty(N, np.int64)
+    inv[ctx.order] = np.arange(N)
+    Xf = st.X[inv]
+    zeta_f = st.Zeta[inv]
+    diverged = out.status == "diverged"
+    gamma_bound = float(ctx.network.plant.gamma_bound)
+    with np.errstate(invalid="ignore", over="ignore"):
+        final_inf = float(np.abs(Xf).max())
+        V_final = float(np.einsum("ia,iab,ib->", st.X, ctx.P.reshape(N, n, n), st.X))
+        rms = math.sqrt(st.acc[3] / (st.acc[4] * N * n)) if st.acc[4] > 0 else float("nan")
+    max_g = math.sqrt(st.acc[5])
+    if run.perturbation.kind == "plant" and max_g > gamma_bound * (1 + 1e-9):
+        warnings.warn(
+            f"the plant perturbation reached |gamma| = {max_g:g} > plant.gamma_bound = "
+            f"{gamma_bound:g}: the design bound of eq. Theta is violated",
+            stacklevel=3,
+        )
+    have_kappa = checks.kappa is not None
+    loop_wall = timing["loop_s"]
+    metrics = {
+        "scenario": run.scenario,
+        "controller": run.controller,
+        "engine": run.engine,
+        "integrator": run.integrator,
+        "dt": run.dt,
+        "control_period": run.h,
+        "boundary_layer": run.phi,
+        "horizon": run.horizon,
+        "t_final": out.steps * run.dt,
+        "N": N,
+        "x0_box": list(run.box) if run.box is not None else None,
+        "draw": run.draw,
+        "perturbation": {**run.perturbation.to_dict(), "amplitude": run.amplitude},
+        "representatives": run.rows.tolist(),
+        "final_norm_inf": final_inf,
+        "final_norm": float(np.sqrt(np.sum(Xf * Xf))),
+        "V0": out.V0,
+        "V_final": V_final,
+        "kappa": checks.kappa if have_kappa else None,
+        "clf_floor": checks.floor,
+        "clf_bound_ok": (bool(out.clf_ok) and not diverged) if have_kappa else None,
+        "clf_max_ratio": out.clf_ratio if have_kappa else None,
+        "max_abs_sigma": math.sqrt(st.acc[1]),
+        "max_abs_sigma_after_first_step": math.sqrt(st.acc[0]),
+        "sigma_band": checks.band,
+        "transient_mismatch_x0": checks.mismatch,
+        "ism_margin": checks.margin,
+        "rms_last_second": rms,
+        "rms_window_s": min(1.0, run.n_total * run.dt),
+        "control_effort": float(st.acc[2] * run.dt / N),
+        "max_abs_gamma": max_g,
+        "steps": int(out.steps),
+        "wall_s": timing["wall_s"],
+        "compile_s": timing["compile_s"],
+        "subsystem_steps_per_s": float(N * out.steps / loop_wall) if loop_wall > 0 else None,
+        "converged": bool(not diverged and final_inf <= run.converge_tol),
+        "converge_tol": run.converge_tol,
+        "diverged": diverged,
+        "status": out.status,
+        "message": out.message,
+    }
+    return SimResult(run.scenario, run.controller, metrics, Xf, zeta_f, out.status, out.message)
