@@ -30,9 +30,13 @@ _AGGREGATES = ("V", "norm_x", "max_abs_x", "max_abs_sigma", "u_rms")
 class SimConfigError(ValueError):
     """A simulation setting is wrong; the message names the key (``sim.<key>``) and the fix."""
 
+    __module__ = "ddism_lab.simulate"  # its public home
+
 
 class SimulationError(RuntimeError):
     """The simulation cannot run (e.g. a subsystem has no usable design)."""
+
+    __module__ = "ddism_lab.simulate"
 
 
 def _number(
