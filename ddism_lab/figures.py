@@ -168,7 +168,9 @@ def _title(network_name: str, meta: Mapping, scenario: str) -> str:
     )
     box = _box_text(meta.get("x0_box"))
     head = f"{network_name} (N={meta['N']}): " if network_name and "N" in meta else ""
-    return f"{head}{label}" + (f", {box}" if box else "")
+    status = meta.get("status", "ok")
+    tail = f" [{status.upper().replace('_', ' ')}]" if status not in ("ok", "") else ""
+    return f"{head}{label}" + (f", {box}" if box else "") + tail
 
 
 def _states_figure(traj: Trajectory, meta: Mapping, network_name: str):

@@ -350,7 +350,8 @@ def test_without_ism_the_states_keep_fluctuating(design):
     assert m_iss["rms_last_second"] > 0.05 and not m_iss["converged"]
     assert m_ism["converged"] and m_ism["final_norm_inf"] < 0.02
     assert m_ism["clf_bound_ok"] and m_iss["clf_bound_ok"]
-    assert m_ism["max_abs_sigma_after_first_step"] <= 1.01 * m_ism["sigma_band"]
+    assert m_ism["max_abs_sigma_after_first_step"] <= m_ism["sigma_band"]
+    assert m_ism["status"] == m_iss["status"] == "ok"
     assert m_iss["max_abs_sigma"] == 0.0  # the ISM is off: sigma is reported as zeros
 
 
@@ -367,12 +368,15 @@ def test_paper_networks_with_ism(design, net, box):
     assert not m["diverged"]
     assert m["clf_bound_ok"], (m["clf_max_ratio"], m["clf_floor"])
     band = m["sigma_band"]
-    assert band == pytest.approx(1e-4 * (20.1 + 20.0), rel=1e-3)  # dt |C B| (Theta + Gamma)
+    # dt |C B| (Theta + Gamma), plus dt max |delta| (the sliding mismatch along the run)
+    assert m["sigma_band_nominal"] == pytest.approx(1e-4 * (20.1 + 20.0), rel=1e-3)
+    assert band == pytest.approx(m["sigma_band_nominal"] + 1e-4 * m["sliding_mismatch"])
+    assert m["status"] == "ok", m["message"]
     # Lemma 3 needs sigma' = C B (u_ISM + gamma): the data-based closed loop F Z(x) of eq.
     # transient_new must equal the true one to within the margin eta where x1**2 = 2.5e11;
     # the paper experiments screen their data for ism.region = 5e5 (extended precision)
     assert m["transient_mismatch_x0"] < m["ism_margin"] / 2
-    assert m["max_abs_sigma_after_first_step"] <= 1.01 * band
+    assert m["max_abs_sigma_after_first_step"] <= band
 
 
 @pytest.mark.slow
@@ -385,7 +389,9 @@ def test_fully_connected_from_5e5_converges_in_the_sliding_band(design):
     )  # fmt: skip
     m = r.metrics
     assert m["transient_mismatch_x0"] < m["ism_margin"]
-    assert m["max_abs_sigma_after_first_step"] <= 1.01 * m["sigma_band"]
+    # 4.0113e-3 measured against the nominal 4.0100e-3: the missing term is dt max |delta|
+    assert m["sigma_band_nominal"] < m["max_abs_sigma_after_first_step"] <= m["sigma_band"]
+    assert m["status"] == "ok", m["message"]
     assert m["clf_bound_ok"] and m["converged"] and m["final_norm_inf"] < 0.05
     assert m["V_final"] < 1e-15 * m["V0"]
 
@@ -400,6 +406,8 @@ def test_float64_data_lose_the_band_from_5e5(design):
     m = r.metrics
     assert m["transient_mismatch_x0"] > m["ism_margin"]
     assert m["max_abs_sigma_after_first_step"] > 2 * m["sigma_band"]
+    assert m["status"] == "band_exceeded" and "ISM margin" in m["message"]
+    assert not m["converged"]
 
 
 @pytest.mark.slow
@@ -414,7 +422,7 @@ def test_line_network_converges(design, box, horizon):
     )  # fmt: skip
     m = r.metrics
     assert m["clf_bound_ok"] and m["converged"], (m["final_norm_inf"], m["clf_max_ratio"])
-    assert m["max_abs_sigma_after_first_step"] <= 1.01 * m["sigma_band"]
+    assert m["max_abs_sigma_after_first_step"] <= m["sigma_band"] and m["status"] == "ok"
     assert m["final_norm_inf"] < 0.01
 
 

@@ -15,12 +15,27 @@ log = logging.getLogger("ddism_lab")
 
 
 def sigma_band(network: Network, block: Any, *, control_period: float) -> np.ndarray:
-    """Quasi-sliding band ``eps_i = h |C_i B_i| (Theta_i + Gamma_i)`` per subsystem.
+    """Nominal quasi-sliding band ``eps_i = h |C_i B_i| (Theta_i + Gamma_i)`` per subsystem.
 
     One held controller sample of length ``h`` changes ``sigma_i`` by ``h C_i B_i (u^ISM +
     gamma_i)`` with ``|u^ISM| = Theta_i`` (eq. ``ISM_U``) and ``|gamma_i| <= Gamma_i`` (eq.
-    ``Gamma``), so in the sampled sliding mode ``|sigma_i| <= eps_i`` from the first step on.
-    ``B_i`` is the data-based estimate of eq. ``lemma_B``.
+    ``Gamma``), plus ``h delta_i`` with the sliding mismatch
+
+        delta_i = C_i (f_i(x_i) + B_i u_i* + D_i w_i) - C_i (F_i Z_i(x_k) + D_i w_k),
+
+    ``x_k`` the last sample: Lemma 1's residual of ``Delta G = I`` at ``x_k`` (zero in exact
+    arithmetic, about ``1e-2`` at ``|x| = 5e5`` in double precision: the dictionary's
+    ``x1**2 = 2.5e11`` multiplies the rounding of ``F_i``) plus the nominal drift's variation
+    over the hold (zero for ``h = dt``). From ``sigma_k`` in ``(0, eps]`` (m = 1, ``C B > 0``)
+    the next sample is ``sigma_k - h C B Theta + h (C B gamma + delta)``, which stays in
+    ``[-eps, eps]`` for
+
+        eps_i = h (|C_i B_i| (Theta_i + Gamma_i) + max_t |delta_i|)
+
+    as long as ``|delta_i| <= eta_i`` (:func:`ism_margin`). This function returns the first
+    term; the simulator adds ``h max |delta|`` measured along the run (metrics
+    ``sigma_band_nominal``, ``sliding_mismatch`` and ``sigma_band``). ``B_i`` is the
+    data-based estimate of eq. ``lemma_B``.
 
     Returns
     -------
@@ -152,3 +167,38 @@ def ism_margin(network: Network, block: Any) -> np.ndarray:
     arr = _design_arrays(network, block, "ism")
     CB = np.einsum("imn,ink->imk", arr["C"], arr["B_hat"])
     return ism_margin_batch(CB, arr["Theta"], np.full(len(CB), network.plant.gamma_bound))
+
+
+def step_amplification(
+    network: Network, block: Any, *, dt: float, control_period: float, integrator: str
+) -> np.ndarray:
+    """``max_k |R(s lambda_k(A_i))|`` per subsystem: < 1 when the step suits the closed loop.
+
+    ``A_i = F_i[:, :n]`` is the data-based closed loop at the origin (eq. ``lemma_closed``).
+    The sampled controller with period ``h`` acts like a forward-Euler step of it
+    (``R(z) = 1 + z`` at ``s = h``) and the integrator adds its own amplification at
+    ``s = dt`` (Euler's ``1 + z`` or RK4's ``1 + z + z^2/2 + z^3/6 + z^4/24``); the larger of
+    the two is returned. A value ``>= 1`` means the discrete loop is unstable for that
+    subsystem (its fastest mode is too fast for the step): the scenario is ``stiff``.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        ``inf`` where ``A_i`` is not finite.
+    """
+    arr = _design_arrays(network, block, "iss_only")
+    n = network.n_states
+    A = arr["F"][:, :, :n]
+    out = np.full(A.shape[0], np.inf)
+    ok = np.isfinite(A).reshape(A.shape[0], -1).all(axis=1)
+    if not ok.any():
+        return out
+    lam = np.linalg.eigvals(A[ok])
+
+    def rk4(z: np.ndarray) -> np.ndarray:
+        return 1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24
+
+    sampled = np.abs(1 + control_period * lam).max(axis=1)
+    step = np.abs((rk4 if integrator == "rk4" else (lambda z: 1 + z))(dt * lam)).max(axis=1)
+    out[ok] = np.maximum(sampled, step)
+    return out

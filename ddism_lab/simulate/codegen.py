@@ -223,7 +223,7 @@ class _KernelSpec:
         return off
 
 
-_KERNEL_VERSION = "7"
+_KERNEL_VERSION = "8"
 
 
 class _Emitter:
@@ -326,7 +326,11 @@ def _gen_derivative(e: _Emitter, sp: _KernelSpec) -> None:
 
 
 def _gen_controller(e: _Emitter, sp: _KernelSpec) -> None:
-    """At a control instant: ``u* = K Z``, sigma, ``u^ISM`` and the ``zeta`` update."""
+    """At a control instant: ``u* = K Z``, sigma, ``u^ISM`` and the ``zeta`` update.
+
+    With the ISM it also keeps ``_us`` (``u*``) and ``_zd`` (``C (F Z + D w)``, the rate of
+    ``-zeta``) of this sample for the sliding mismatch (see :func:`_gen_mismatch`).
+    """
     n, m, z = sp.n, sp.m, sp.z
     lay = sp.layout
     zs = [f"_z{k}" for k in range(z)]
@@ -334,27 +338,70 @@ def _gen_controller(e: _Emitter, sp: _KernelSpec) -> None:
         e(f"_u{c} = " + " + ".join(f"_PR[_i, {lay['K'] + c * z + k}] * {zs[k]}" for k in range(z)))
     e("if _ism:")
     with e.indent():
+        for c in range(m):
+            # eq. transient_new: zeta' = -C (F Z(x) + D w)
+            cf = " + ".join(f"_PR[_i, {lay['CF'] + c * z + k}] * {zs[k]}" for k in range(z))
+            cd = " + ".join(f"_PR[_i, {lay['C'] + c * n + a}] * _dw{a}" for a in range(n))
+            e(f"_us{c} = _u{c}", f"_zd{c} = ({cf}) + ({cd})")
         _gen_sigma(e, sp)
         _gen_ism_law(e, sp)
         e("if _commit:")
         with e.indent():
             for c in range(m):
-                # eq. transient_new: zeta' = -C (F Z(x) + D w)
-                cf = " + ".join(f"_PR[_i, {lay['CF'] + c * z + k}] * {zs[k]}" for k in range(z))
-                cd = " + ".join(f"_PR[_i, {lay['C'] + c * n + a}] * _dw{a}" for a in range(n))
-                e(f"_Zeta[_i, {c}] = _Zeta[_i, {c}] - _h * (({cf}) + ({cd}))")
+                e(
+                    f"_Zeta[_i, {c}] = _Zeta[_i, {c}] - _h * _zd{c}",
+                    f"_Zd[_i, {c}] = _zd{c}",
+                    f"_Us[_i, {c}] = _us{c}",
+                )
     e("if _commit:")
     with e.indent():
         for c in range(m):
             e(f"_U[_i, {c}] = _u{c}")
 
 
-def _gen_sigma(e: _Emitter, sp: _KernelSpec) -> None:
+def _gen_mismatch(e: _Emitter, sp: _KernelSpec) -> None:
+    """The sliding mismatch ``_pmd = max |C (f(x) + B u* + D w) - C (F Z(x_k) + D w_k)|^2``.
+
+    ``x`` is the current state and ``x_k`` the last sample: between two samples ``sigma``
+    moves by ``dt (C B (u^ISM + gamma) + delta)`` per step with this ``delta`` (Lemma 1's
+    residual at ``x_k`` plus the drift's variation over the hold), so the sampled loop holds
+    ``|sigma| <= h (|C B| (Theta + Gamma) + max |delta|)`` while ``|delta|`` stays below the
+    ISM margin (see :func:`~ddism_lab.simulate.bounds.sigma_band`).
+    """
+    n, m = sp.n, sp.m
+    lay = sp.layout
+    us = [f"_us{c}" for c in range(m)]
+    terms = []
+    for c in range(m):
+        parts = []
+        for a in range(n):
+            drift = [f"_f{a}"]
+            bu = _lin(sp.B[a], us)
+            if bu != "0.0":
+                drift.append(bu)
+            if any(v != 0.0 for v in sp.pattern[a]):
+                drift.append(f"_dw{a}")
+            parts.append(f"_PR[_i, {lay['C'] + c * n + a}] * ({' + '.join(drift)})")
+        e(f"_dl{c} = " + " + ".join(parts) + f" - _zd{c}")
+        terms.append(f"_dl{c} * _dl{c}")
+    e("_pmd = max(_pmd, " + " + ".join(terms) + ")")
+
+
+def _gen_sigma(e: _Emitter, sp: _KernelSpec, *, between: bool = False) -> None:
+    """``sigma = C x + zeta``; ``between`` samples with ``zeta`` interpolated to this step.
+
+    The controller integrates ``zeta`` once per sample, a whole period ahead
+    (``zeta_{k+1} = zeta_k - h C (F Z + D w)``); between samples the sliding variable is
+    measured with ``zeta`` on that segment (``_lag = h - (k mod c) dt`` before its end).
+    """
     n, m = sp.n, sp.m
     lay = sp.layout
     for c in range(m):
         cx = " + ".join(f"_PR[_i, {lay['C'] + c * n + a}] * x{a + 1}" for a in range(n))
-        e(f"_s{c} = {cx} + _Zeta[_i, {c}]")
+        if between:
+            e(f"_s{c} = {cx} + (_Zeta[_i, {c}] + _lag * _Zd[_i, {c}])")
+        else:
+            e(f"_s{c} = {cx} + _Zeta[_i, {c}]")
 
 
 def _gen_ism_law(e: _Emitter, sp: _KernelSpec) -> None:
@@ -385,7 +432,15 @@ def _gen_stage1(e: _Emitter, sp: _KernelSpec, *, rk4: bool) -> None:
     e("for _c in prange(_nch):")
     with e.indent():
         e("_lo = _c * _chunk", "_hi = min(_N, _lo + _chunk)")
-        e("_pms = 0.0", "_pu2 = 0.0", "_px2 = 0.0", "_pv = 0.0", "_pmx = 0.0", "_pmg = 0.0")
+        e(
+            "_pms = 0.0",
+            "_pu2 = 0.0",
+            "_px2 = 0.0",
+            "_pv = 0.0",
+            "_pmx = 0.0",
+            "_pmg = 0.0",
+            "_pmd = 0.0",
+        )
         e("for _i in range(_lo, _hi):")
         with e.indent():
             _gen_coupling(e, sp, "_X")
@@ -405,7 +460,12 @@ def _gen_stage1(e: _Emitter, sp: _KernelSpec, *, rk4: bool) -> None:
                     e(f"_u{c} = _U[_i, {c}]")
                 e("if _ism:")
                 with e.indent():
-                    _gen_sigma(e, sp)
+                    _gen_sigma(e, sp, between=True)
+                    for c in range(m):
+                        e(f"_us{c} = _Us[_i, {c}]", f"_zd{c} = _Zd[_i, {c}]")
+            e("if _ism and _commit:")
+            with e.indent():
+                _gen_mismatch(e, sp)
             _gen_gamma_local(e, sp, "0")
             _gen_derivative(e, sp)
             e("if _commit:")
@@ -445,6 +505,7 @@ def _gen_stage1(e: _Emitter, sp: _KernelSpec, *, rk4: bool) -> None:
             "_part[_c, 3] = _pv",
             "_part[_c, 4] = _pmx",
             "_part[_c, 5] = _pmg",
+            "_part[_c, 6] = _pmd",
         )
 
 
@@ -513,6 +574,7 @@ def _gen_kernel(e: _Emitter, sp: _KernelSpec, name: str, *, rk4: bool) -> None:
                 "_commit = _s_ < _n_steps",
                 "_t = _k * _dt",
                 "_is_ctrl = (_k % _control_every) == 0",
+                "_lag = _h - (_k % _control_every) * _dt",
                 "_is_rec = ((_k % _decimate) == 0) or (_k == _k_final)",
                 "if not _commit and not _is_rec:",
                 "    break",
@@ -541,6 +603,7 @@ def _gen_kernel(e: _Emitter, sp: _KernelSpec, name: str, *, rk4: bool) -> None:
                 "_sv = 0.0",
                 "_mx = 0.0",
                 "_mg = 0.0",
+                "_md = 0.0",
                 "for _c in range(_nch):",
                 "    _su += _part[_c, 1]",
                 "    _sx += _part[_c, 2]",
@@ -551,12 +614,16 @@ def _gen_kernel(e: _Emitter, sp: _KernelSpec, name: str, *, rk4: bool) -> None:
                 "        _mx = _part[_c, 4]",
                 "    if _part[_c, 5] > _mg:",
                 "        _mg = _part[_c, 5]",
+                "    if _part[_c, 6] > _md:",
+                "        _md = _part[_c, 6]",
                 "if _ms > _acc[1]:",
                 "    _acc[1] = _ms",
                 "if _k >= _first_sigma and _ms > _acc[0]:",
                 "    _acc[0] = _ms",
                 "if _mg > _acc[5]:",
                 "    _acc[5] = _mg",
+                "if _md > _acc[6]:",
+                "    _acc[6] = _md",
                 "if _k >= _tail:",
                 "    _acc[3] += _sx",
                 "    _acc[4] += 1.0",

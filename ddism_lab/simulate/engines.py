@@ -134,10 +134,17 @@ class _NumpyEngine:
                 dw[:, a] = acc
         return dw
 
-    def _deriv(self, X: np.ndarray, DW: np.ndarray, u: np.ndarray, g: np.ndarray) -> np.ndarray:
+    def _deriv(
+        self,
+        X: np.ndarray,
+        DW: np.ndarray,
+        u: np.ndarray,
+        g: np.ndarray,
+        fX: np.ndarray | None = None,
+    ) -> np.ndarray:
         """``f(x) + B (u + gamma) + D w``, nonzero terms added left to right."""
         c = self.ctx
-        d = c.plant.f(X)
+        d = c.plant.f(X) if fX is None else fX.copy()
         ug = u + g
         for a in range(c.n):
             for k in range(c.m):
@@ -146,6 +153,10 @@ class _NumpyEngine:
             if np.any(c.pattern[a] != 0.0):
                 d[:, a] = d[:, a] + DW[:, a]
         return d
+
+    def _drift(self, fX: np.ndarray, DW: np.ndarray, us: np.ndarray) -> np.ndarray:
+        """``f(x) + B u* + D w`` (the nominal drift of the sliding mismatch)."""
+        return self._deriv(fX, DW, us, np.zeros_like(us), fX)
 
     def advance(self, st: State, rec: Records, window: Window) -> int:
         c, p = self.ctx, self.schedule
@@ -182,19 +193,27 @@ class _NumpyEngine:
                 Zf = self.dictionary.transform(X)
                 u = _dot_seq(c.K, Zf)
                 if ism:
+                    us = u
+                    zd = _dot_seq(c.CF, Zf) + _dot_seq(c.C, DW)  # eq. transient_new
                     sig = _dot_seq(c.C, X) + st.Zeta
                     u = u - self._ism_law(sig, phi)
                     if commit:
-                        zd = _dot_seq(c.CF, Zf) + _dot_seq(c.C, DW)  # eq. transient_new
                         st.Zeta[:] = st.Zeta - h * zd
+                        st.Zd[:], st.Us[:] = zd, us
                 if commit:
                     st.U[:] = u
             else:
                 u = st.U.copy()
                 if ism:
-                    sig = _dot_seq(c.C, X) + st.Zeta
+                    lag = h - (k % ce) * dt  # zeta on the segment between two samples
+                    sig = _dot_seq(c.C, X) + (st.Zeta + lag * st.Zd)
+                    us, zd = st.Us, st.Zd
             g = self._gamma(st, X, t)
-            d1 = self._deriv(X, DW, u, g)
+            fX = c.plant.f(X)
+            if ism and commit:
+                dl = _dot_seq(c.C, self._drift(fX, DW, us)) - zd
+                st.acc[6] = max(st.acc[6], float((dl * dl).sum(axis=1).max()))
+            d1 = self._deriv(X, DW, u, g, fX)
             # reductions of this step
             s2 = (sig * sig).sum(axis=1)
             ms = float(s2.max())

@@ -20,11 +20,25 @@ import numpy as np
 
 from ddism_lab.network import Network
 from ddism_lab.recorders.base import SimChunk
-from ddism_lab.simulate.bounds import clf_floor, ism_margin, sigma_band, transient_mismatch
+from ddism_lab.simulate.bounds import (
+    clf_floor,
+    ism_margin,
+    sigma_band,
+    step_amplification,
+    transient_mismatch,
+)
 from ddism_lab.simulate.codegen import _KernelSpec
 from ddism_lab.simulate.context import _build_context, _Context
 from ddism_lab.simulate.engines import Engine, _dot_seq, make_engine
-from ddism_lab.simulate.params import AGGREGATES, DesignArrays, Records, Schedule, State, Window
+from ddism_lab.simulate.params import (
+    ACC_SLOTS,
+    AGGREGATES,
+    DesignArrays,
+    Records,
+    Schedule,
+    State,
+    Window,
+)
 from ddism_lab.simulate.rng import _stream_key, _uniform_np, draw_initial_states
 from ddism_lab.simulate.settings import (
     _PERT_CODE,
@@ -103,6 +117,7 @@ def simulate(
     converge_tol: float = 0.05,
     divergence_threshold: float = 1e100,
     threads: int = 1,
+    ism_region: float = 0.0,
     callbacks: Sequence[Callable[[SimChunk], None]] = (),
 ) -> SimResult:
     """Simulate the coupled network under the designed controllers.
@@ -157,6 +172,9 @@ def simulate(
         Numba threads (>1 uses the parallel kernel: bitwise identical results thanks to fixed
         chunked reductions; one OpenMP barrier per step, so it only pays on otherwise idle
         cores: oversubscription can make it 10x slower, ``OMP_WAIT_POLICY=passive`` helps).
+    ism_region : float
+        The design's ``ism.region`` (0: none): an ISM scenario starting outside
+        ``|x_ij| <= ism_region`` is warned about before it starts.
     callbacks : sequence of callable
         Each receives every :class:`~ddism_lab.recorders.base.SimChunk` in time order.
 
@@ -197,6 +215,7 @@ def simulate(
     st = _initial_state(ctx, run)
     schedule = _schedule(ctx, run)
     checks = _Checks.of(network, block, run)
+    checks.warn_before(run, float(ism_region))
     engine_ = make_engine(
         run.engine,
         ctx,
@@ -339,13 +358,15 @@ def _initial_state(ctx: _Context, run: _Run) -> State:
         Acc=np.zeros(buf),
         Zeta=-_dot_seq(ctx.C, X0s) if run.ism else np.zeros((N, m)),
         U=np.zeros((N, m)),
+        Us=np.zeros((N, m) if run.ism else (1, m)),
+        Zd=np.zeros((N, m) if run.ism else (1, m)),
         G=np.zeros((N, m) if pert.kind == "random" else (1, m)),
         CPH=CPH,
         SPH=np.zeros((1, m)) if pert.kind != "sine" else SPH,
         S=np.zeros(n),
         gg=np.zeros(3 * max(m, 2)),
-        part=np.zeros(((N + _CHUNK - 1) // _CHUNK, 6)),
-        acc=np.zeros(6),
+        part=np.zeros(((N + _CHUNK - 1) // _CHUNK, 7)),
+        acc=np.zeros(len(ACC_SLOTS)),
         key=np.array([_stream_key(run.seed, "random", pert.seed)], dtype=np.uint64),
     )
 
@@ -391,14 +412,17 @@ def _design_rows(ctx: _Context, run: _Run) -> DesignArrays:
 
 @dataclass(frozen=True)
 class _Checks:
-    """What the run is checked against: the CLF floor and rate, the sliding band, and (with
-    the ISM) the transient mismatch at ``x(0)`` beside the ISM margin."""
+    """What the run is checked against: the CLF floor and rate, the nominal sliding band,
+    the step's amplification of the closed loop and (with the ISM) the transient mismatch at
+    ``x(0)`` beside the ISM margin."""
 
     floor: float
     band: float
     kappa: float | None
     mismatch: float | None
     margin: float | None
+    amplification: float
+    n_stiff: int
 
     @classmethod
     def of(cls, network: Network, block: Any, run: _Run) -> _Checks:
@@ -414,7 +438,33 @@ class _Checks:
         if run.ism:
             mismatch = float(transient_mismatch(network, block, run.X0).max())
             margin = float(ism_margin(network, block).min())
-        return cls(floor, band, run.kappa, mismatch, margin)
+        amp = step_amplification(
+            network, block, dt=run.dt, control_period=run.h, integrator=run.integrator
+        )
+        return cls(
+            floor, band, run.kappa, mismatch, margin, float(amp.max()), int((amp >= 1).sum())
+        )
+
+    def warn_before(self, run: _Run, region: float) -> None:
+        """Say before the run what the checks already know: a stiff step, a start outside
+        the box the ISM was screened for (``ism.region``)."""
+        if self.n_stiff:
+            log.warning(
+                "scenario %r: the step is unstable for the closed loop of %d subsystem(s) "
+                "(max |R(s lambda)| = %.4g >= 1 at sim.dt=%g, sim.control_period=%g); expect "
+                "status 'stiff': lower sim.dt / sim.control_period or bound the gains "
+                "(design.gain_weight)",
+                run.scenario, self.n_stiff, self.amplification, run.dt, run.h,
+            )  # fmt: skip
+        x0_max = float(np.abs(run.X0).max())
+        if run.ism and region > 0 and x0_max > region * (1 + 1e-12):
+            log.warning(
+                "scenario %r starts outside ism.region: max |x_ij(0)| = %.4g > %.4g; the "
+                "design screened the sliding mode only for |x_ij| <= ism.region (the band "
+                "may not hold): shrink the scenario's x0_box or design for a larger "
+                "ism.region",
+                run.scenario, x0_max, region,
+            )  # fmt: skip
 
 
 @dataclass
@@ -510,7 +560,6 @@ def _summarise(
     inv[ctx.order] = np.arange(N)
     Xf = st.X[inv]
     zeta_f = st.Zeta[inv]
-    diverged = out.status == "diverged"
     gamma_bound = float(ctx.network.plant.gamma_bound)
     with np.errstate(invalid="ignore", over="ignore"):
         final_inf = float(np.abs(Xf).max())
@@ -523,6 +572,9 @@ def _summarise(
             f"{gamma_bound:g}: the design bound of eq. Theta is violated",
             stacklevel=3,
         )
+    sig = _sigma_summary(st, run, checks, finite=bool(np.isfinite(st.X).all()))
+    status, message = _status(run, checks, out, sig)
+    diverged = out.status == "diverged"
     have_kappa = checks.kappa is not None
     loop_wall = timing["loop_s"]
     metrics = {
@@ -548,9 +600,9 @@ def _summarise(
         "clf_floor": checks.floor,
         "clf_bound_ok": (bool(out.clf_ok) and not diverged) if have_kappa else None,
         "clf_max_ratio": out.clf_ratio if have_kappa else None,
-        "max_abs_sigma": math.sqrt(st.acc[1]),
-        "max_abs_sigma_after_first_step": math.sqrt(st.acc[0]),
-        "sigma_band": checks.band,
+        **sig,
+        "step_amplification": checks.amplification,
+        "stiff_subsystems": checks.n_stiff,
         "transient_mismatch_x0": checks.mismatch,
         "ism_margin": checks.margin,
         "rms_last_second": rms,
@@ -561,10 +613,66 @@ def _summarise(
         "wall_s": timing["wall_s"],
         "compile_s": timing["compile_s"],
         "subsystem_steps_per_s": float(N * out.steps / loop_wall) if loop_wall > 0 else None,
-        "converged": bool(not diverged and final_inf <= run.converge_tol),
+        "converged": bool(status == "ok" and final_inf <= run.converge_tol),
         "converge_tol": run.converge_tol,
         "diverged": diverged,
-        "status": out.status,
-        "message": out.message,
+        "status": status,
+        "message": message,
     }
-    return SimResult(run.scenario, run.controller, metrics, Xf, zeta_f, out.status, out.message)
+    return SimResult(run.scenario, run.controller, metrics, Xf, zeta_f, status, message)
+
+
+def _sigma_summary(st: State, run: _Run, checks: _Checks, *, finite: bool) -> dict:
+    """``max |sigma|`` and the band the sampled loop can hold (see :func:`sigma_band`).
+
+    A state that turned NaN/inf has no bounded sliding variable: its ``max |sigma|`` is
+    ``inf`` (the kernel's maxima skip NaN, so they would read as a small number).
+    """
+    mismatch = math.sqrt(st.acc[6]) if run.ism else 0.0
+    top = math.sqrt(st.acc[1]) if finite else math.inf
+    after = math.sqrt(st.acc[0]) if finite else math.inf
+    return {
+        "max_abs_sigma": top,
+        "max_abs_sigma_after_first_step": after,
+        "sigma_band": checks.band + run.h * mismatch if run.ism else 0.0,
+        "sigma_band_nominal": checks.band,
+        "sliding_mismatch": mismatch if run.ism else None,
+    }
+
+
+STATUSES = ("ok", "band_exceeded", "stiff", "diverged")
+
+
+def _status(run: _Run, checks: _Checks, out: _Outcome, sig: dict) -> tuple[str, str]:
+    """The scenario's status (:data:`STATUSES`; the worst one found) and what to do."""
+    where = f"scenario {run.scenario!r}"
+    stiff = (
+        f"the step is unstable for the closed loop of {checks.n_stiff} subsystem(s) (max "
+        f"|R(s lambda)| = {checks.amplification:.4g} >= 1): lower sim.dt / "
+        "sim.control_period or bound the gains (design.gain_weight)"
+    )
+    if out.status == "diverged":
+        return "diverged", out.message + (f"; {stiff}" if checks.n_stiff else "")
+    if checks.n_stiff:
+        msg = f"{where}: {stiff}"
+        log.warning(msg)
+        return "stiff", msg
+    band, top = sig["sigma_band"], sig["max_abs_sigma_after_first_step"]
+    if run.ism and not top <= band * (1 + 1e-9):
+        msg = (
+            f"{where}: max |sigma| = {top:.5g} exceeds the band the sampled loop holds, "
+            f"{band:.5g} = h |C B| (Theta + Gamma) {checks.band:.5g} + h max |delta| "
+            f"{band - checks.band:.3g}; the sliding mode was lost"
+        )
+        delta, margin = sig["sliding_mismatch"], checks.margin
+        if margin is not None and delta > margin:
+            msg += (
+                f" (sliding mismatch max |delta| = {delta:.3g} > ISM margin eta = "
+                f"{margin:.3g}: start inside ism.region, shrink x0_box or raise the data "
+                "precision)"
+            )
+        elif run.integrator == "rk4":
+            msg += " (zeta is integrated once per sample: use sim.integrator=euler)"
+        log.warning(msg)
+        return "band_exceeded", msg
+    return out.status, out.message

@@ -45,6 +45,7 @@ ACC_SLOTS = (
     "tail_sum_x2",
     "tail_count",
     "max_gamma2",
+    "max_mismatch2",
 )
 
 
@@ -52,7 +53,8 @@ class State(NamedTuple):
     """Arrays that evolve during the run (updated in place by the engines).
 
     ``X`` (storage order) is the state at the current step; ``Xn``, ``XA``, ``XB``, ``Acc`` are
-    scratch of the integrator; ``Zeta`` the transient function, ``U`` the held input, ``G``
+    scratch of the integrator; ``Zeta`` the transient function, ``U`` the held input (``Us`` its ``u*`` part), ``Zd`` the held
+    rate ``C (F Z + D w)`` of ``-zeta``, ``G``
     the held random perturbation, ``CPH``/``SPH`` the cosines/sines of the sine phases, ``S``
     the all-to-all sums, ``gg`` the x-free perturbation values of the step, ``part`` the
     per-chunk partial reductions, ``acc`` the run accumulators (:data:`ACC_SLOTS`) and ``key``
@@ -66,6 +68,8 @@ class State(NamedTuple):
     Acc: np.ndarray
     Zeta: np.ndarray
     U: np.ndarray
+    Us: np.ndarray
+    Zd: np.ndarray
     G: np.ndarray
     CPH: np.ndarray
     SPH: np.ndarray

@@ -24,6 +24,7 @@ def _run_scenario(
     seed: int,
     kappa: float | None,
     callbacks: Sequence[Callable[[SimChunk], None]],
+    ism_region: float = 0.0,
 ) -> dict:
     res = simulate(
         network,
@@ -48,6 +49,7 @@ def _run_scenario(
         converge_tol=settings.converge_tol,
         divergence_threshold=settings.divergence_threshold,
         threads=settings.threads,
+        ism_region=ism_region,
         callbacks=callbacks,
     )
     return res.metrics
@@ -55,9 +57,9 @@ def _run_scenario(
 
 def _scenario_task(args: tuple) -> tuple[dict, list[SimChunk]]:
     """Worker side: run one scenario, buffer its (representative, decimated) chunks."""
-    network, block, settings, sc, seed, kappa = args
+    network, block, settings, sc, seed, kappa, region = args
     chunks: list[SimChunk] = []
-    metrics = _run_scenario(network, block, settings, sc, seed, kappa, [chunks.append])
+    metrics = _run_scenario(network, block, settings, sc, seed, kappa, [chunks.append], region)
     return metrics, chunks
 
 
@@ -70,6 +72,7 @@ def simulate_from_config(
     seed: int,
     out_dir: Path | None = None,
     callbacks: Sequence[Callable[[SimChunk], None]] = (),
+    ism_region: float = 0.0,
 ) -> dict:
     """Run the ``sim.scenarios`` of a designed network; the pipeline's entry point.
 
@@ -89,6 +92,8 @@ def simulate_from_config(
         Receive every chunk of every scenario (scenario by scenario, in time order). With
         ``sim.n_jobs > 1`` the scenarios run in worker processes and their chunks (only the
         representatives, decimated) are replayed here after each scenario.
+    ism_region : float
+        The design's ``ism.region``: ISM scenarios starting outside it warn before they start.
 
     Returns
     -------
@@ -116,11 +121,15 @@ def simulate_from_config(
     n_jobs = min(n_jobs, len(settings.scenarios))
     if n_jobs <= 1:
         for sc in settings.scenarios:
-            results[sc.name] = _run_scenario(network, block, settings, sc, seed, kappa, sinks)
+            results[sc.name] = _run_scenario(
+                network, block, settings, sc, seed, kappa, sinks, ism_region
+            )
     else:
         from joblib import Parallel, delayed
 
-        tasks = [(network, block, settings, sc, seed, kappa) for sc in settings.scenarios]
+        tasks = [
+            (network, block, settings, sc, seed, kappa, ism_region) for sc in settings.scenarios
+        ]
         outs = Parallel(n_jobs=n_jobs, backend="loky", return_as="generator")(
             delayed(_scenario_task)(t) for t in tasks
         )
