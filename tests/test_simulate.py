@@ -490,3 +490,72 @@ def test_simulate_from_config_runs_scenarios_streams_and_writes_figures(design, 
     assert not math.isnan(m["V0"])
     off = simulate_from_config(res.network, res.block, res.certificate, {"enabled": False}, seed=0)
     assert off["scenarios"] == {} and off["figures"] == []
+
+
+# ------------------------------------------------------------------ truthful statuses
+def _string_plant(N: int, *, gains=(-20.0, -8.0), theta: float = 7.05):
+    """A plant and dictionary written only as config strings (n=2, m=1) with a controller
+    that cancels the nonlinear terms (as a design would), on a ring of N."""
+    spec = PlantSpec.from_config(
+        {"f": ["x2", "-2*x1 + x1**3 - sin(x2)"], "B": [[0.0], [1.0]],
+         "gamma": ["5*sin(60*t) + 2*cos(37*t)"], "gamma_bound": 7.0},
+        key="plant",
+    )  # fmt: skip
+    d = Dictionary.from_config({"kind": "custom", "terms": ["x1**3", "sin(x2)"], "n_states": 2})
+    A = np.zeros((2, d.n_features))
+    A[0, 1], A[1, 0] = 1.0, -2.0
+    A[1, d.index("x1**3")], A[1, d.index("sin(x2)")] = 1.0, -1.0
+    K = -A[1].copy()
+    K[:2] += gains
+    block = DesignBlock.empty(np.arange(N), 2, 1, d.n_features)
+    block.K[:] = K
+    block.F[:] = A + np.array([[0.0], [1.0]]) @ K[None]
+    block.C[:] = [[1.0, 1.0]]
+    block.B_hat[:] = [[0.0], [1.0]]
+    block.P[:] = np.eye(2)
+    block.scalars["Theta"][:] = theta
+    return Network(spec, d, ring(N, 0.01), np.array([[0.0, 1.0], [1.0, 0.0]])), block
+
+
+def test_a_scenario_that_leaves_its_guarantees_says_so(caplog):
+    net, block = _string_plant(20)
+    kw = dict(x0=1.0, horizon=0.2, engine="numpy")
+    ok = simulate(net, block, **kw).metrics
+    assert ok["status"] == "ok" and ok["max_abs_sigma_after_first_step"] <= ok["sigma_band"]
+    # Theta below Gamma: the ISM cannot hold the band
+    weak = simulate(*_string_plant(20, theta=1.0), **kw)
+    assert weak.status == "band_exceeded" and weak.metrics["status"] == "band_exceeded"
+    assert "exceeds the band" in weak.message and not weak.metrics["converged"]
+    # poles near -1e5 at dt = 1e-4: the step is unstable for the closed loop
+    with caplog.at_level("WARNING", logger="ddism_lab"):
+        stiff = simulate(*_string_plant(20, gains=(-1e9, -1e5)), **kw)
+    assert stiff.status in ("stiff", "diverged") and "unstable for the closed loop" in stiff.message
+    assert any("expect status 'stiff'" in r.getMessage() for r in caplog.records)
+    assert stiff.metrics["step_amplification"] >= 1 and stiff.metrics["stiff_subsystems"] == 20
+    # a state that turns NaN/inf never reports max |sigma| = 0
+    nan = simulate(net, block, x0=1e200, horizon=0.01, engine="numpy")
+    assert nan.status == "diverged" and nan.metrics["max_abs_sigma"] == math.inf
+    assert nan.metrics["max_abs_sigma_after_first_step"] == math.inf
+
+
+def test_a_start_outside_the_ism_region_warns_before_it_runs(caplog):
+    net, block = _string_plant(10)
+    with caplog.at_level("WARNING", logger="ddism_lab"):
+        simulate(net, block, x0=2.0, horizon=1e-3, engine="numpy", ism_region=1.0)
+    assert any("starts outside ism.region" in r.getMessage() for r in caplog.records)
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="ddism_lab"):
+        simulate(net, block, x0=0.5, horizon=1e-3, engine="numpy", ism_region=1.0)
+    assert not any("ism.region" in r.getMessage() for r in caplog.records)
+
+
+def test_the_band_includes_the_sliding_mismatch_between_samples():
+    """With h = 2 dt sigma is measured with zeta on its segment and stays in the band."""
+    net, block = _string_plant(20)
+    for engine in ("numpy", "numba"):
+        m = simulate(
+            net, block, x0=1.0, horizon=0.2, control_period=2e-4, engine=engine
+        ).metrics
+        assert m["status"] == "ok", m["message"]
+        assert m["sliding_mismatch"] > 0 and m["sigma_band"] > m["sigma_band_nominal"]
+        assert m["max_abs_sigma_after_first_step"] <= m["sigma_band"]
