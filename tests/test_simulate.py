@@ -559,3 +559,47 @@ def test_the_band_includes_the_sliding_mismatch_between_samples():
         assert m["status"] == "ok", m["message"]
         assert m["sliding_mismatch"] > 0 and m["sigma_band"] > m["sigma_band_nominal"]
         assert m["max_abs_sigma_after_first_step"] <= m["sigma_band"]
+
+
+def test_chunks_reach_the_recorders_while_each_scenario_runs():
+    """With sim.n_jobs=2 both scenarios stream: their chunks interleave, and the first chunk
+    of each arrives long before simulate_from_config returns."""
+    import time
+
+    net, block = _string_plant(40)
+    arrivals: list[tuple[str, float, float]] = []
+
+    def recorder(chunk: SimChunk) -> None:
+        arrivals.append((chunk.scenario, float(chunk.t[-1]), time.perf_counter()))
+
+    cfg = {
+        "engine": "numpy", "n_jobs": 2, "horizon": 0.4, "block_steps": 200, "figures": False,
+        "progress": False,
+        "scenarios": [{"name": "a", "controller": "ism"}, {"name": "b", "controller": "ism"}],
+    }  # fmt: skip
+    t0 = time.perf_counter()
+    out = simulate_from_config(net, block, None, cfg, seed=0, callbacks=[recorder])
+    t_end = time.perf_counter()
+    assert {out["scenarios"][k]["status"] for k in "ab"} == {"ok"}
+    names = [a[0] for a in arrivals]
+    assert names.count("a") == names.count("b") == 20  # one chunk per block
+    # interleaved: b's first chunk came before a's last (the old replay sent a, then b)
+    assert names.index("b") < len(names) - 1 - names[::-1].index("a")
+    for k in "ab":
+        times = [a[2] for a in arrivals if a[0] == k]
+        ts = [a[1] for a in arrivals if a[0] == k]
+        assert ts == sorted(ts)  # each scenario in time order
+        loop = out["scenarios"][k]["wall_s"]
+        assert times[0] - t0 < (t_end - t0) - 0.5 * loop, (times[0] - t0, t_end - t0, loop)
+
+
+def test_progress_lines_in_simulated_seconds(capsys):
+    net, block = _string_plant(10)
+    cfg = {"engine": "numpy", "horizon": 0.05, "block_steps": 50, "figures": False,
+           "scenarios": [{"name": "ism", "controller": "ism"}]}  # fmt: skip
+    simulate_from_config(net, block, None, cfg, seed=0)
+    err = capsys.readouterr().err.splitlines()
+    # one line per tenth of the horizon at most (a chunk every 5 ms; recorded every 1 ms)
+    assert err[0] == "sim ism: 0.009/0.05 s simulated (18%)"
+    assert err[1] == "sim ism: 0.014/0.05 s simulated (28%)" and len(err) == 9
+    assert err[-1] == "sim ism: done (0.05 s simulated, status ok)"

@@ -17,6 +17,7 @@ converge_tol: 0.05         # converged: max |x_ij(T)| <= this (ISM band ~4e-3, I
 clf_floor_factor: 2.0      # safety factor of the CLF floor (see ddism_lab.simulate)
 divergence_threshold: 1.0e+100
 figures: true              # write <run>/figures/*.png|pdf when the run has an output dir
+progress: true             # a bar per scenario in simulated seconds (plain lines when stderr is no terminal)
 figure_formats: [png, pdf]
 perturbation:
   kind: plant              # plant (the plant's gamma: 20 sin(100 t)) | sine | random | step | none

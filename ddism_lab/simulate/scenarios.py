@@ -1,66 +1,116 @@
-"""The ``sim.scenarios`` of a designed network: the pipeline's entry point."""
+"""The ``sim.scenarios`` of a designed network: the pipeline's entry point.
+
+Scenarios run one after another (``sim.n_jobs = 1``) or in worker processes; either way every
+chunk reaches the callbacks (the recorders, the figure collector, the progress display) while
+its scenario runs: the workers put each block's chunk on a queue that this process drains.
+"""
 
 from __future__ import annotations
 
 import logging
 import os
+import queue as queue_mod
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from ddism_lab.network import Network
 from ddism_lab.recorders.base import SimChunk
 from ddism_lab.simulate.loop import simulate
+from ddism_lab.simulate.progress import ScenarioProgress
 from ddism_lab.simulate.settings import ScenarioSettings, SimSettings
+
+__all__ = ["simulate_from_config"]
 
 log = logging.getLogger("ddism_lab")
 
-
-def _run_scenario(
-    network: Network,
-    block: Any,
-    settings: SimSettings,
-    sc: ScenarioSettings,
-    seed: int,
-    kappa: float | None,
-    callbacks: Sequence[Callable[[SimChunk], None]],
-    ism_region: float = 0.0,
-) -> dict:
-    res = simulate(
-        network,
-        block,
-        scenario=sc.name,
-        controller=sc.controller,
-        x0=sc.x0_box,
-        horizon=sc.horizon,
-        dt=settings.dt,
-        control_period=settings.control_period,
-        integrator=settings.integrator,
-        engine=settings.engine,
-        perturbation=sc.perturbation,
-        boundary_layer=settings.boundary_layer,
-        representatives=settings.representatives,
-        decimate=settings.decimate,
-        block_steps=settings.block_steps,
-        seed=seed,
-        draw=sc.draw,
-        kappa=kappa,
-        clf_floor_factor=settings.clf_floor_factor,
-        converge_tol=settings.converge_tol,
-        divergence_threshold=settings.divergence_threshold,
-        threads=settings.threads,
-        ism_region=ism_region,
-        callbacks=callbacks,
-    )
-    return res.metrics
+Callback = Callable[[SimChunk], None]
 
 
-def _scenario_task(args: tuple) -> tuple[dict, list[SimChunk]]:
-    """Worker side: run one scenario, buffer its (representative, decimated) chunks."""
-    network, block, settings, sc, seed, kappa, region = args
-    chunks: list[SimChunk] = []
-    metrics = _run_scenario(network, block, settings, sc, seed, kappa, [chunks.append], region)
-    return metrics, chunks
+@dataclass(frozen=True)
+class _Job:
+    """One scenario of a designed network, ready to run here or in a worker."""
+
+    network: Network
+    block: Any
+    settings: SimSettings
+    scenario: ScenarioSettings
+    seed: int
+    kappa: float | None
+    ism_region: float
+
+    def run(self, callbacks: Sequence[Callback]) -> dict:
+        s, sc = self.settings, self.scenario
+        res = simulate(
+            self.network,
+            self.block,
+            scenario=sc.name,
+            controller=sc.controller,
+            x0=sc.x0_box,
+            horizon=sc.horizon,
+            dt=s.dt,
+            control_period=s.control_period,
+            integrator=s.integrator,
+            engine=s.engine,
+            perturbation=sc.perturbation,
+            boundary_layer=s.boundary_layer,
+            representatives=s.representatives,
+            decimate=s.decimate,
+            block_steps=s.block_steps,
+            seed=self.seed,
+            draw=sc.draw,
+            kappa=self.kappa,
+            clf_floor_factor=s.clf_floor_factor,
+            converge_tol=s.converge_tol,
+            divergence_threshold=s.divergence_threshold,
+            threads=s.threads,
+            ism_region=self.ism_region,
+            callbacks=callbacks,
+        )
+        return res.metrics
+
+
+def _worker(job: _Job, chunks: Any) -> dict:
+    """Worker side: run one scenario, sending every chunk to the parent as it is made."""
+    return job.run([chunks.put])
+
+
+def _run_here(jobs: Sequence[_Job], sinks: Sequence[Callback]) -> dict[str, dict]:
+    return {job.scenario.name: job.run(sinks) for job in jobs}
+
+
+def _run_in_workers(
+    jobs: Sequence[_Job], sinks: Sequence[Callback], n_jobs: int
+) -> dict[str, dict]:
+    """Run the jobs in ``n_jobs`` worker processes; drain their chunks here as they come."""
+    import multiprocessing
+
+    from joblib.externals.loky import get_reusable_executor
+
+    manager = multiprocessing.Manager()
+    try:
+        chunks = manager.Queue()
+        executor = get_reusable_executor(max_workers=n_jobs)
+        futures = {job.scenario.name: executor.submit(_worker, job, chunks) for job in jobs}
+
+        def deliver(chunk: SimChunk) -> None:
+            for cb in sinks:
+                cb(chunk)
+
+        while not all(f.done() for f in futures.values()):
+            try:
+                deliver(chunks.get(timeout=0.05))
+            except queue_mod.Empty:
+                pass
+        while True:  # what was sent before the last worker finished
+            try:
+                deliver(chunks.get_nowait())
+            except queue_mod.Empty:
+                break
+        return {name: f.result() for name, f in futures.items()}
+    finally:
+        manager.shutdown()
 
 
 def simulate_from_config(
@@ -89,9 +139,11 @@ def simulate_from_config(
     out_dir : Path, optional
         Run directory; figures go to ``out_dir/figures`` when ``sim.figures`` is true.
     callbacks : sequence of callable
-        Receive every chunk of every scenario (scenario by scenario, in time order). With
-        ``sim.n_jobs > 1`` the scenarios run in worker processes and their chunks (only the
-        representatives, decimated) are replayed here after each scenario.
+        Receive every chunk of every scenario while it runs (each scenario's chunks in time
+        order). With ``sim.n_jobs > 1`` the scenarios run in worker processes that send each
+        chunk (the representatives, decimated) here as soon as its block is done, so the
+        recorders see them during the run (a kill loses at most one block, ``block_steps *
+        dt`` simulated seconds, per scenario); chunks of concurrent scenarios interleave.
     ism_region : float
         The design's ``ism.region``: ISM scenarios starting outside it warn before they start.
 
@@ -108,38 +160,32 @@ def simulate_from_config(
     kappa = None
     if certificate is not None and getattr(certificate, "certified", False):
         kappa = float(certificate.kappa)
-    want_figs = settings.figures and out_dir is not None
-    collector = None
+    jobs = [
+        _Job(network, block, settings, sc, seed, kappa, float(ism_region))
+        for sc in settings.scenarios
+    ]
     sinks = list(callbacks)
-    if want_figs:
+    collector = None
+    if settings.figures and out_dir is not None:
         from ddism_lab.figures import ChunkCollector
 
         collector = ChunkCollector()
         sinks.append(collector)
-    results: dict[str, dict] = {}
+    progress = ScenarioProgress(
+        {sc.name: sc.horizon for sc in settings.scenarios}, enabled=settings.progress
+    )
+    sinks.append(progress)
     n_jobs = settings.n_jobs if settings.n_jobs > 0 else (os.cpu_count() or 1)
-    n_jobs = min(n_jobs, len(settings.scenarios))
-    if n_jobs <= 1:
-        for sc in settings.scenarios:
-            results[sc.name] = _run_scenario(
-                network, block, settings, sc, seed, kappa, sinks, ism_region
-            )
-    else:
-        from joblib import Parallel, delayed
-
-        tasks = [
-            (network, block, settings, sc, seed, kappa, ism_region) for sc in settings.scenarios
-        ]
-        outs = Parallel(n_jobs=n_jobs, backend="loky", return_as="generator")(
-            delayed(_scenario_task)(t) for t in tasks
-        )
-        for sc, (metrics, chunks) in zip(settings.scenarios, outs, strict=True):
-            results[sc.name] = metrics
-            for ch in chunks:
-                for cb in sinks:
-                    cb(ch)
+    n_jobs = min(n_jobs, len(jobs))
+    with progress:
+        if n_jobs <= 1:
+            results = _run_here(jobs, sinks)
+        else:
+            results = _run_in_workers(jobs, sinks, n_jobs)
+        for name, metrics in results.items():
+            progress.finish(name, metrics["status"], metrics["t_final"])
     figures: list[str] = []
-    if want_figs and collector is not None:
+    if collector is not None:
         from ddism_lab.figures import make_figures
 
         paths = make_figures(

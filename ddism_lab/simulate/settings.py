@@ -305,6 +305,7 @@ of sim.dt=0.0001 (ratio 1.5); e.g. sim.control_period=0.0002
     clf_floor_factor: float = 2.0
     divergence_threshold: float = 1e100
     figures: bool = True
+    progress: bool = True
     figure_formats: tuple[str, ...] = ("png", "pdf")
     perturbation: PerturbationSettings = field(default_factory=PerturbationSettings)
     scenarios: tuple[ScenarioSettings, ...] = ()
@@ -327,6 +328,7 @@ of sim.dt=0.0001 (ratio 1.5); e.g. sim.control_period=0.0002
         "clf_floor_factor",
         "divergence_threshold",
         "figures",
+        "progress",
         "figure_formats",
         "perturbation",
         "scenarios",
@@ -386,8 +388,9 @@ of sim.dt=0.0001 (ratio 1.5); e.g. sim.control_period=0.0002
         for name in ("converge_tol", "clf_floor_factor", "divergence_threshold"):
             if name in cfg:
                 kw[name] = _number(cfg[name], f"{key}.{name}", positive=True)
-        if "figures" in cfg:
-            kw["figures"] = _boolean(cfg["figures"], f"{key}.figures")
+        for name in ("figures", "progress"):
+            if name in cfg:
+                kw[name] = _boolean(cfg[name], f"{key}.{name}")
         if "figure_formats" in cfg:
             fmts = cfg["figure_formats"]
             if isinstance(fmts, str):
