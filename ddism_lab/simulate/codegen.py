@@ -181,8 +181,14 @@ def _lin(coeffs: Sequence[float], names: Sequence[str]) -> str:
 
 
 @dataclass(frozen=True)
-class _KernelSpec:
-    """Everything the generated code depends on (its hash names the cached module)."""
+class _ClassSpec:
+    """What the generated code of one class of subsystems depends on.
+
+    ``k`` is the class's position (its rows are ``_bounds[k]:_bounds[k + 1]``, its
+    perturbation amplitude ``_amplitude[k]``) and ``gg_base`` the offset of its x-free
+    perturbation values in ``_gg``. ``pattern`` is the ``n x n`` coupling block of a one-class
+    network (None when the coupling is a general sparse matrix over the stacked states).
+    """
 
     n: int
     m: int
@@ -192,10 +198,20 @@ class _KernelSpec:
     gamma_src: tuple[str, ...]
     gamma_mode: str  # "global" (x-free, once per step) | "local" (depends on x)
     B: tuple[tuple[float, ...], ...]
-    pattern: tuple[tuple[float, ...], ...]
+    pattern: tuple[tuple[float, ...], ...] | None
+    k: int = 0
+    gg_base: int = 0
 
     @classmethod
-    def build(cls, plant: PlantSpec, dictionary: Dictionary, pattern: np.ndarray) -> _KernelSpec:
+    def build(
+        cls,
+        plant: PlantSpec,
+        dictionary: Dictionary,
+        pattern: np.ndarray | None,
+        *,
+        k: int = 0,
+        gg_base: int = 0,
+    ) -> _ClassSpec:
         p = Plant(plant)
         f_src = tuple(e.to_source("math") for e in p._f)
         gam = p._gamma
@@ -210,7 +226,11 @@ class _KernelSpec:
             gamma_src=tuple(e.to_source("math") for e in gam),
             gamma_mode=mode,
             B=tuple(tuple(float(v) for v in row) for row in np.asarray(plant.B, float)),
-            pattern=tuple(tuple(float(v) for v in row) for row in np.asarray(pattern, float)),
+            pattern=None
+            if pattern is None
+            else tuple(tuple(float(v) for v in row) for row in np.asarray(pattern, float)),
+            k=k,
+            gg_base=gg_base,
         )
 
     @property
@@ -222,8 +242,62 @@ class _KernelSpec:
         off["L"] = off["Theta"] + 1
         return off
 
+    @property
+    def gg_stride(self) -> int:
+        """``_gg`` slots per RK stage (m values, or sin/cos of the sine)."""
+        return max(self.m, 2)
 
-_KERNEL_VERSION = "8"
+    def goff(self, stage: int) -> str:
+        """Offset in ``_gg`` of this class's values at RK stage ``stage`` (0, 1, 2)."""
+        return str(self.gg_base + stage * self.gg_stride)
+
+    def coupled(self, a: int) -> bool:
+        """Whether state ``a`` receives coupling (always with a general matrix)."""
+        return self.pattern is None or any(v != 0.0 for v in self.pattern[a])
+
+
+@dataclass(frozen=True)
+class _KernelSpec:
+    """Everything the generated code depends on (its hash names the cached module).
+
+    A homogeneous network is one class with ``coupling="pattern"`` (``D_ij = w_ij pattern``,
+    CSR over the subsystems or the all-to-all operator); a network of several classes uses
+    ``coupling="matrix"``: one CSR matrix over the stacked states (``D_ij`` blocks of any
+    shape, ``n_a x n_b`` across classes), with the rows of class ``k`` contiguous.
+    """
+
+    classes: tuple[_ClassSpec, ...]
+    coupling: str = "pattern"
+
+    @classmethod
+    def build(cls, plant: PlantSpec, dictionary: Dictionary, pattern: np.ndarray) -> _KernelSpec:
+        """One class coupled by ``pattern`` (a homogeneous network)."""
+        return cls((_ClassSpec.build(plant, dictionary, pattern),), "pattern")
+
+    @classmethod
+    def build_classes(cls, classes: Sequence[tuple[PlantSpec, Dictionary]]) -> _KernelSpec:
+        """Several classes coupled by a sparse matrix over the stacked states."""
+        out, base = [], 0
+        for k, (plant, dictionary) in enumerate(classes):
+            cs = _ClassSpec.build(plant, dictionary, None, k=k, gg_base=base)
+            out.append(cs)
+            base += 3 * cs.gg_stride
+        return cls(tuple(out), "matrix")
+
+    @property
+    def n_max(self) -> int:
+        return max(c.n for c in self.classes)
+
+    @property
+    def m_max(self) -> int:
+        return max(c.m for c in self.classes)
+
+    @property
+    def gg_size(self) -> int:
+        return sum(3 * c.gg_stride for c in self.classes)
+
+
+_KERNEL_VERSION = "9"
 
 
 class _Emitter:
@@ -249,8 +323,17 @@ class _Emitter:
         self.dedent()
 
 
-def _gen_coupling(e: _Emitter, sp: _KernelSpec, src: str) -> None:
+def _gen_coupling(e: _Emitter, sp: _ClassSpec, src: str, coupling: str) -> None:
+    """``_dw{a}``: the coupling ``D_i w_i`` of row ``_i`` at the states ``src``."""
     n = sp.n
+    if coupling == "matrix":
+        # one CSR row per stacked state (row _sbase[_i] + a), entries (row, component)
+        e("_ib = _sbase[_i]")
+        for a in range(n):
+            e(f"_dw{a} = 0.0")
+            e(f"for _e in range(_indptr[_ib + {a}], _indptr[_ib + {a + 1}]):")
+            e(f"    _dw{a} += _weights[_e] * {src}[_indices[_e], _comps[_e]]")
+        return
     e("if _all_to_all:")
     with e.indent():
         for a in range(n):
@@ -270,7 +353,7 @@ def _gen_coupling(e: _Emitter, sp: _KernelSpec, src: str) -> None:
         e(f"_dw{a} = {_lin(sp.pattern[a], ys)}")
 
 
-def _gen_gamma_local(e: _Emitter, sp: _KernelSpec, goff: str) -> None:
+def _gen_gamma_local(e: _Emitter, sp: _ClassSpec, goff: str) -> None:
     """Per-subsystem perturbation ``_g{c}`` (``_gp{c}`` holds x-dependent plant values)."""
     m = sp.m
     e("if _perturbation == 1:")
@@ -281,7 +364,8 @@ def _gen_gamma_local(e: _Emitter, sp: _KernelSpec, goff: str) -> None:
     with e.indent():
         for c in range(m):
             e(
-                f"_g{c} = _amplitude * (_gg[{goff}] * _CPH[_i, {c}] + _gg[{goff} + 1] * _SPH[_i, {c}])"
+                f"_g{c} = _amplitude[{sp.k}] * (_gg[{goff}] * _CPH[_i, {c}]"
+                f" + _gg[{goff} + 1] * _SPH[_i, {c}])"
             )
     e("elif _perturbation == 3:")
     with e.indent():
@@ -297,7 +381,7 @@ def _gen_gamma_local(e: _Emitter, sp: _KernelSpec, goff: str) -> None:
             e(f"_g{c} = 0.0")
 
 
-def _gen_plant_block(e: _Emitter, sp: _KernelSpec, *, with_dict: bool, tag: str) -> None:
+def _gen_plant_block(e: _Emitter, sp: _ClassSpec, *, with_dict: bool, tag: str) -> None:
     """CSE'd plant drift ``_f{a}`` (+ dictionary ``_z{k}``) (+ local gamma ``_gp{c}``)."""
     n = sp.n
     targets = [(f"_f{a}", s) for a, s in enumerate(sp.f_src)]
@@ -311,7 +395,7 @@ def _gen_plant_block(e: _Emitter, sp: _KernelSpec, *, with_dict: bool, tag: str)
             e(f"_z{a} = x{a + 1}")
 
 
-def _gen_derivative(e: _Emitter, sp: _KernelSpec) -> None:
+def _gen_derivative(e: _Emitter, sp: _ClassSpec) -> None:
     """``x' = f(x) + B (u + gamma) + D w`` (zero coefficients skipped, left to right)."""
     n, m = sp.n, sp.m
     ug = [f"(_u{c} + _g{c})" for c in range(m)]
@@ -320,12 +404,12 @@ def _gen_derivative(e: _Emitter, sp: _KernelSpec) -> None:
         bterm = _lin(sp.B[a], ug)
         if bterm != "0.0":
             parts.append(bterm)
-        if any(v != 0.0 for v in sp.pattern[a]):
+        if sp.coupled(a):
             parts.append(f"_dw{a}")
         e(f"_d{a} = " + " + ".join(parts))
 
 
-def _gen_controller(e: _Emitter, sp: _KernelSpec) -> None:
+def _gen_controller(e: _Emitter, sp: _ClassSpec) -> None:
     """At a control instant: ``u* = K Z``, sigma, ``u^ISM`` and the ``zeta`` update.
 
     With the ISM it also keeps ``_us`` (``u*``) and ``_zd`` (``C (F Z + D w)``, the rate of
@@ -359,7 +443,7 @@ def _gen_controller(e: _Emitter, sp: _KernelSpec) -> None:
             e(f"_U[_i, {c}] = _u{c}")
 
 
-def _gen_mismatch(e: _Emitter, sp: _KernelSpec) -> None:
+def _gen_mismatch(e: _Emitter, sp: _ClassSpec) -> None:
     """The sliding mismatch ``_pmd = max |C (f(x) + B u* + D w) - C (F Z(x_k) + D w_k)|^2``.
 
     ``x`` is the current state and ``x_k`` the last sample: between two samples ``sigma``
@@ -379,7 +463,7 @@ def _gen_mismatch(e: _Emitter, sp: _KernelSpec) -> None:
             bu = _lin(sp.B[a], us)
             if bu != "0.0":
                 drift.append(bu)
-            if any(v != 0.0 for v in sp.pattern[a]):
+            if sp.coupled(a):
                 drift.append(f"_dw{a}")
             parts.append(f"_PR[_i, {lay['C'] + c * n + a}] * ({' + '.join(drift)})")
         e(f"_dl{c} = " + " + ".join(parts) + f" - _zd{c}")
@@ -387,7 +471,7 @@ def _gen_mismatch(e: _Emitter, sp: _KernelSpec) -> None:
     e("_pmd = max(_pmd, " + " + ".join(terms) + ")")
 
 
-def _gen_sigma(e: _Emitter, sp: _KernelSpec, *, between: bool = False) -> None:
+def _gen_sigma(e: _Emitter, sp: _ClassSpec, *, between: bool = False) -> None:
     """``sigma = C x + zeta``; ``between`` samples with ``zeta`` interpolated to this step.
 
     The controller integrates ``zeta`` once per sample, a whole period ahead
@@ -404,7 +488,7 @@ def _gen_sigma(e: _Emitter, sp: _KernelSpec, *, between: bool = False) -> None:
             e(f"_s{c} = {cx} + _Zeta[_i, {c}]")
 
 
-def _gen_ism_law(e: _Emitter, sp: _KernelSpec) -> None:
+def _gen_ism_law(e: _Emitter, sp: _ClassSpec) -> None:
     """eq. ISM_U: unit vector (sign for m = 1), optional boundary layer."""
     m = sp.m
     th = f"_PR[_i, {sp.layout['Theta']}]"
@@ -426,12 +510,24 @@ def _gen_ism_law(e: _Emitter, sp: _KernelSpec) -> None:
         e.dedent()
 
 
-def _gen_stage1(e: _Emitter, sp: _KernelSpec, *, rk4: bool) -> None:
+def _gen_stage1(e: _Emitter, ks: _KernelSpec, *, rk4: bool) -> None:
     """First pass of a step: control, records, reductions and (Euler) the update."""
+    for sp in ks.classes:
+        _gen_stage1_class(e, sp, ks.coupling, rk4=rk4)
+
+
+def _gen_class_chunks(e: _Emitter, sp: _ClassSpec) -> None:
+    """``for _c in prange(...)`` over the chunks of class ``sp.k``'s rows (opens the loop)."""
+    k = sp.k
+    e(f"for _c in prange(_nch{k}):")
+    e.indent()
+    e(f"_lo = _lo{k} + _c * _chunk", f"_hi = min(_hi{k}, _lo + _chunk)")
+
+
+def _gen_stage1_class(e: _Emitter, sp: _ClassSpec, coupling: str, *, rk4: bool) -> None:
     n, m = sp.n, sp.m
-    e("for _c in prange(_nch):")
-    with e.indent():
-        e("_lo = _c * _chunk", "_hi = min(_N, _lo + _chunk)")
+    _gen_class_chunks(e, sp)
+    with e:
         e(
             "_pms = 0.0",
             "_pu2 = 0.0",
@@ -443,7 +539,7 @@ def _gen_stage1(e: _Emitter, sp: _KernelSpec, *, rk4: bool) -> None:
         )
         e("for _i in range(_lo, _hi):")
         with e.indent():
-            _gen_coupling(e, sp, "_X")
+            _gen_coupling(e, sp, "_X", coupling)
             for a in range(n):
                 e(f"x{a + 1} = _X[_i, {a}]")
             e("t = _t")
@@ -466,7 +562,7 @@ def _gen_stage1(e: _Emitter, sp: _KernelSpec, *, rk4: bool) -> None:
             e("if _ism and _commit:")
             with e.indent():
                 _gen_mismatch(e, sp)
-            _gen_gamma_local(e, sp, "0")
+            _gen_gamma_local(e, sp, sp.goff(0))
             _gen_derivative(e, sp)
             e("if _commit:")
             with e.indent():
@@ -499,25 +595,31 @@ def _gen_stage1(e: _Emitter, sp: _KernelSpec, *, rk4: bool) -> None:
                     for c in range(m):
                         e(f"_rec_sigma[_r, _slot, {c}] = _s{c}", f"_rec_u[_r, _slot, {c}] = _u{c}")
         e(
-            "_part[_c, 0] = _pms",
-            "_part[_c, 1] = _pu2",
-            "_part[_c, 2] = _px2",
-            "_part[_c, 3] = _pv",
-            "_part[_c, 4] = _pmx",
-            "_part[_c, 5] = _pmg",
-            "_part[_c, 6] = _pmd",
+            f"_part[_pb{sp.k} + _c, 0] = _pms",
+            f"_part[_pb{sp.k} + _c, 1] = _pu2",
+            f"_part[_pb{sp.k} + _c, 2] = _px2",
+            f"_part[_pb{sp.k} + _c, 3] = _pv",
+            f"_part[_pb{sp.k} + _c, 4] = _pmx",
+            f"_part[_pb{sp.k} + _c, 5] = _pmg",
+            f"_part[_pb{sp.k} + _c, 6] = _pmd",
         )
 
 
-def _gen_stage(e: _Emitter, sp: _KernelSpec, src: str, tvar: str, goff: str, write: str) -> None:
+def _gen_stage(e: _Emitter, ks: _KernelSpec, src: str, tvar: str, stage: int, write: str) -> None:
     """RK4 stages 2-4 (plant only, held input)."""
+    for sp in ks.classes:
+        _gen_stage_class(e, sp, ks.coupling, src, tvar, sp.goff(stage), write)
+
+
+def _gen_stage_class(
+    e: _Emitter, sp: _ClassSpec, coupling: str, src: str, tvar: str, goff: str, write: str
+) -> None:
     n, m = sp.n, sp.m
-    e("for _c in prange(_nch):")
-    with e.indent():
-        e("_lo = _c * _chunk", "_hi = min(_N, _lo + _chunk)")
+    _gen_class_chunks(e, sp)
+    with e:
         e("for _i in range(_lo, _hi):")
         with e.indent():
-            _gen_coupling(e, sp, src)
+            _gen_coupling(e, sp, src, coupling)
             for a in range(n):
                 e(f"x{a + 1} = {src}[_i, {a}]")
             e(f"t = {tvar}")
@@ -533,23 +635,15 @@ def _gen_stage(e: _Emitter, sp: _KernelSpec, src: str, tvar: str, goff: str, wri
                     e(line.replace("{a}", str(a)))
 
 
-def _gen_globals(e: _Emitter, sp: _KernelSpec, src: str, tvar: str, goff: str) -> None:
+def _gen_globals(e: _Emitter, ks: _KernelSpec, src: str, tvar: str, stage: int) -> None:
     """Per-stage quantities shared by all subsystems: all-to-all sums, global gamma."""
-    n = sp.n
-    e("if _all_to_all:")
-    with e.indent():
-        for a in range(n):
-            e(f"_S[{a}] = 0.0")
-        e("for _i in range(_N):")
-        with e.indent():
-            for a in range(n):
-                e(f"_S[{a}] += {src}[_i, {a}]")
+    _gen_globals_sums(e, ks, src)
     e(f"t = {tvar}")
-    _gen_globals_gamma_only(e, sp, "t", goff)
+    for sp in ks.classes:
+        _gen_globals_gamma_only(e, sp, "t", sp.goff(stage))
 
 
 def _gen_kernel(e: _Emitter, sp: _KernelSpec, name: str, *, rk4: bool) -> None:
-    m = sp.m
     args = kernel_arguments()
     e(f"def {name}(")
     for k in range(0, len(args), 8):
@@ -561,12 +655,22 @@ def _gen_kernel(e: _Emitter, sp: _KernelSpec, name: str, *, rk4: bool) -> None:
             "_n_iter = _n_steps + _record_final",
             "_X0 = _X",
             "_N = _X.shape[0]",
-            "_nch = (_N + _chunk - 1) // _chunk",
             "_hdt = 0.5 * _dt",
             "_dt6 = _dt / 6.0",
             "_swapped = False",
             "_r = 0",
         )
+        # class k owns rows _lo{k}.._hi{k} and the partial rows _pb{k}.._pb{k} + _nch{k}
+        e("_npart = 0")
+        for c in sp.classes:
+            j = c.k
+            e(
+                f"_lo{j} = _bounds[{j}]",
+                f"_hi{j} = _bounds[{j + 1}]",
+                f"_nch{j} = (_hi{j} - _lo{j} + _chunk - 1) // _chunk",
+                f"_pb{j} = _npart",
+                f"_npart += _nch{j}",
+            )
         e("for _s_ in range(_n_iter):")
         with e.indent():
             e(
@@ -581,20 +685,24 @@ def _gen_kernel(e: _Emitter, sp: _KernelSpec, name: str, *, rk4: bool) -> None:
                 "_need_x2 = _is_rec or _k >= _tail",
                 "if _perturbation == 3 and ((_k % _hold) == 0 or _s_ == 0):",
                 "    _qh = _k // _hold",
-                "    for _i in range(_N):",
             )
-            for c in range(m):
-                e(
-                    f"        _G[_i, {c}] = _amplitude * (2.0 * _uniform(_key[0], _gid[_i], {c}, _qh) - 1.0)"
-                )
-            _gen_globals(e, sp, "_X", "_t", "0")
+            for c in sp.classes:
+                e(f"    for _i in range(_lo{c.k}, _hi{c.k}):")
+                for j in range(c.m):
+                    e(
+                        f"        _G[_i, {j}] = _amplitude[{c.k}] * "
+                        f"(2.0 * _uniform(_key[0], _gid[_i], {j}, _qh) - 1.0)"
+                    )
+            _gen_globals(e, sp, "_X", "_t", 0)
             if rk4:
                 e("if _commit:")
                 with e.indent():
                     e("t = _t + _hdt")
-                    _gen_globals_gamma_only(e, sp, "_t + _hdt", str(max(m, 2)))
+                    for c in sp.classes:
+                        _gen_globals_gamma_only(e, c, "_t + _hdt", c.goff(1))
                     e("t = _t + _dt")
-                    _gen_globals_gamma_only(e, sp, "_t + _dt", str(2 * max(m, 2)))
+                    for c in sp.classes:
+                        _gen_globals_gamma_only(e, c, "_t + _dt", c.goff(2))
             _gen_stage1(e, sp, rk4=rk4)
             e(
                 "_ms = 0.0",
@@ -604,7 +712,7 @@ def _gen_kernel(e: _Emitter, sp: _KernelSpec, name: str, *, rk4: bool) -> None:
                 "_mx = 0.0",
                 "_mg = 0.0",
                 "_md = 0.0",
-                "for _c in range(_nch):",
+                "for _c in range(_npart):",
                 "    _su += _part[_c, 1]",
                 "    _sx += _part[_c, 2]",
                 "    _sv += _part[_c, 3]",
@@ -640,14 +748,13 @@ def _gen_kernel(e: _Emitter, sp: _KernelSpec, name: str, *, rk4: bool) -> None:
                 "_acc[2] += _su",
             )
             if rk4:
-                g1, g2 = str(max(m, 2)), str(2 * max(m, 2))
                 _gen_globals_sums(e, sp, "_XA")
                 _gen_stage(
                     e,
                     sp,
                     "_XA",
                     "_t + _hdt",
-                    g1,
+                    1,
                     "_Acc[_i, {a}] += 2.0 * _d{a}\n_XB[_i, {a}] = _x0{a} + _hdt * _d{a}",
                 )
                 _gen_globals_sums(e, sp, "_XB")
@@ -656,7 +763,7 @@ def _gen_kernel(e: _Emitter, sp: _KernelSpec, name: str, *, rk4: bool) -> None:
                     sp,
                     "_XB",
                     "_t + _hdt",
-                    g1,
+                    1,
                     "_Acc[_i, {a}] += 2.0 * _d{a}\n_XA[_i, {a}] = _x0{a} + _dt * _d{a}",
                 )
                 _gen_globals_sums(e, sp, "_XA")
@@ -665,7 +772,7 @@ def _gen_kernel(e: _Emitter, sp: _KernelSpec, name: str, *, rk4: bool) -> None:
                     sp,
                     "_XA",
                     "_t + _dt",
-                    g2,
+                    2,
                     "_Xn[_i, {a}] = _x0{a} + _dt6 * (_Acc[_i, {a}] + _d{a})",
                 )
             e("_X, _Xn = _Xn, _X", "_swapped = not _swapped")
@@ -675,12 +782,13 @@ def _gen_kernel(e: _Emitter, sp: _KernelSpec, name: str, *, rk4: bool) -> None:
         e("return _r")
 
 
-def _gen_globals_gamma_only(e: _Emitter, sp: _KernelSpec, tvar: str, goff: str) -> None:
+def _gen_globals_gamma_only(e: _Emitter, sp: _ClassSpec, tvar: str, goff: str) -> None:
     m = sp.m
     if sp.gamma_mode == "global":
         e("if _perturbation == 1:")
         with e.indent():
-            e(*_cse([(f"_gg[{goff} + {c}]", s) for c, s in enumerate(sp.gamma_src)], "_tg_"))
+            prefix = "_tg_" if sp.k == 0 else f"_tg{sp.k}_"
+            e(*_cse([(f"_gg[{goff} + {c}]", s) for c, s in enumerate(sp.gamma_src)], prefix))
     e("if _perturbation == 2:")
     with e.indent():
         e(
@@ -690,17 +798,21 @@ def _gen_globals_gamma_only(e: _Emitter, sp: _KernelSpec, tvar: str, goff: str) 
     e("elif _perturbation == 4:")
     with e.indent():
         for c in range(m):
-            e(f"_gg[{goff} + {c}] = _amplitude if ({tvar}) >= _t_step else 0.0")
+            e(f"_gg[{goff} + {c}] = _amplitude[{sp.k}] if ({tvar}) >= _t_step else 0.0")
 
 
-def _gen_globals_sums(e: _Emitter, sp: _KernelSpec, src: str) -> None:
+def _gen_globals_sums(e: _Emitter, ks: _KernelSpec, src: str) -> None:
+    """The all-to-all sums ``_S`` (one-class networks; a matrix coupling has none)."""
+    if ks.coupling != "pattern":
+        return
+    n = ks.classes[0].n
     e("if _all_to_all:")
     with e.indent():
-        for a in range(sp.n):
+        for a in range(n):
             e(f"_S[{a}] = 0.0")
         e("for _i in range(_N):")
         with e.indent():
-            for a in range(sp.n):
+            for a in range(n):
                 e(f"_S[{a}] += {src}[_i, {a}]")
 
 
@@ -719,9 +831,16 @@ def _generate_module_source(sp: _KernelSpec) -> str:
     e(
         f'"""Generated by ddism_lab.simulate (kernel version {_KERNEL_VERSION}); do not edit.',
         "",
-        f"plant f: {list(sp.f_src)}",
-        f"dictionary terms: {list(sp.dict_src)}",
-        f"gamma ({sp.gamma_mode}): {list(sp.gamma_src)}",
+        *(
+            line
+            for c in sp.classes
+            for line in (
+                f"class {c.k}: plant f: {list(c.f_src)}",
+                f"  dictionary terms: {list(c.dict_src)}",
+                f"  gamma ({c.gamma_mode}): {list(c.gamma_src)}",
+            )
+        ),
+        f"coupling: {sp.coupling}",
         '"""',
         "import math",
         "",

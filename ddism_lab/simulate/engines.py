@@ -95,31 +95,52 @@ def _dot_seq(M: np.ndarray, V: np.ndarray) -> np.ndarray:
 
 
 class _NumpyEngine:
-    """Plain vectorised reference: one numpy step at a time, same discrete-time algorithm."""
+    """Plain vectorised reference: one numpy step at a time, same discrete-time algorithm.
+
+    Each class is a block of rows (``X[lo:hi, :n_k]``) with its own plant, dictionary and
+    design; the coupling is the pattern's (one class) or one sparse product over the stacked
+    states (several classes).
+    """
 
     def __init__(
         self, ctx: _Context, design: DesignArrays, schedule: Schedule, *, integrator: str
     ) -> None:
         self.ctx, self.rk4 = ctx, integrator == "rk4"
         self.schedule = schedule
-        self.dictionary = ctx.network.dictionary
-        self.rep_rows = np.flatnonzero(design.rep_slot >= 0)
-        self.rep_slots = design.rep_slot[self.rep_rows]
+        rows = np.flatnonzero(design.rep_slot >= 0)
+        self.reps = []  # per class: (local rows, slots) of its recorded subsystems
+        for c in ctx.classes:
+            mine = rows[(rows >= c.lo) & (rows < c.hi)]
+            self.reps.append((mine - c.lo, design.rep_slot[mine]))
         self.compile_s = 0.0
 
-    def _gamma(self, st: State, X: np.ndarray, t: float) -> np.ndarray:
-        p = self.schedule
-        pk, ac, om, tstep = p.perturbation, p.amplitude, p.omega, p.t_step
-        N, m = X.shape[0], self.ctx.m
+    # ---------------------------------------------------------------- one class's terms
+    def _gamma(self, st: State, k: int, X: np.ndarray, t: float) -> np.ndarray:
+        p, c = self.schedule, self.ctx.classes[k]
+        pk, ac, om, tstep = p.perturbation, p.amplitude[k], p.omega, p.t_step
+        S, m = X.shape[0], c.m
         if pk == 1:
-            return self.ctx.plant.gamma(X, t)
+            return c.plant.gamma(X, t)
         if pk == 2:
-            return ac * (math.sin(om * t) * st.CPH + math.cos(om * t) * st.SPH)
+            cph, sph = st.CPH[c.rows, :m], st.SPH[c.rows, :m]
+            return ac * (math.sin(om * t) * cph + math.cos(om * t) * sph)
         if pk == 3:
-            return st.G.copy()
+            return st.G[c.rows, :m].copy()
         if pk == 4:
-            return np.full((N, m), ac if t >= tstep else 0.0)
-        return np.zeros((N, m))
+            return np.full((S, m), ac if t >= tstep else 0.0)
+        return np.zeros((S, m))
+
+    def _coupling(self, X: np.ndarray) -> list[np.ndarray]:
+        """``D_i w_i`` of every class at the (storage-order) states ``X``."""
+        ctx = self.ctx
+        if ctx.coupling == "matrix":
+            stacked = np.concatenate([X[c.rows, : c.n].ravel() for c in ctx.classes])
+            W = ctx.M @ stacked
+            off = ctx.offsets
+            return [
+                W[off[k] : off[k + 1]].reshape(c.hi - c.lo, c.n) for k, c in enumerate(ctx.classes)
+            ]
+        return [self._dw(ctx.network.interconnection.apply(X))]
 
     def _dw(self, Y: np.ndarray) -> np.ndarray:
         """``D_i w_i = pattern @ y_i``, nonzero terms added left to right."""
@@ -134,45 +155,52 @@ class _NumpyEngine:
                 dw[:, a] = acc
         return dw
 
+    def _coupled(self, a: int) -> bool:
+        pattern = self.ctx.pattern
+        return pattern is None or bool(np.any(pattern[a] != 0.0))
+
     def _deriv(
-        self,
-        X: np.ndarray,
-        DW: np.ndarray,
-        u: np.ndarray,
-        g: np.ndarray,
+        self, k: int, X: np.ndarray, DW: np.ndarray, u: np.ndarray, g: np.ndarray,
         fX: np.ndarray | None = None,
-    ) -> np.ndarray:
+    ) -> np.ndarray:  # fmt: skip
         """``f(x) + B (u + gamma) + D w``, nonzero terms added left to right."""
-        c = self.ctx
+        c = self.ctx.classes[k]
+        B = c.B
         d = c.plant.f(X) if fX is None else fX.copy()
         ug = u + g
         for a in range(c.n):
-            for k in range(c.m):
-                if c.B[a, k] != 0.0:
-                    d[:, a] = d[:, a] + c.B[a, k] * ug[:, k]
-            if np.any(c.pattern[a] != 0.0):
+            for j in range(c.m):
+                if B[a, j] != 0.0:
+                    d[:, a] = d[:, a] + B[a, j] * ug[:, j]
+            if self._coupled(a):
                 d[:, a] = d[:, a] + DW[:, a]
         return d
 
-    def _drift(self, fX: np.ndarray, DW: np.ndarray, us: np.ndarray) -> np.ndarray:
-        """``f(x) + B u* + D w`` (the nominal drift of the sliding mismatch)."""
-        return self._deriv(fX, DW, us, np.zeros_like(us), fX)
+    def _ism_law(self, k: int, sig: np.ndarray, phi: float) -> np.ndarray:
+        """``Theta sigma / max(|sigma|, phi)`` (eq. ``ISM_U``; the sign of the scalar case)."""
+        th = self.ctx.classes[k].Theta[:, None]
+        if sig.shape[1] == 1 and phi == 0.0:
+            return th * np.sign(sig)
+        den = np.sqrt((sig * sig).sum(axis=1)) if sig.shape[1] > 1 else np.abs(sig[:, 0])
+        den = np.maximum(den, phi)[:, None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(den > 0.0, th * (sig / np.where(den > 0.0, den, 1.0)), 0.0)
 
+    def _stage(self, st: State, Y: np.ndarray, t: float, U: list[np.ndarray]) -> list:
+        """Derivatives of every class at the states ``Y`` with the held inputs ``U``."""
+        DWs = self._coupling(Y)
+        return [
+            self._deriv(k, Y[c.rows, : c.n], DWs[k], U[k], self._gamma(st, k, Y[c.rows, : c.n], t))
+            for k, c in enumerate(self.ctx.classes)
+        ]
+
+    # ---------------------------------------------------------------- one block
     def advance(self, st: State, rec: Records, window: Window) -> int:
-        c, p = self.ctx, self.schedule
+        ctx, p = self.ctx, self.schedule
         step0, n_steps, recf = window
-        k_final, ce, dec, ism, pk, hold = (
-            p.k_final,
-            p.control_every,
-            p.decimate,
-            p.ism,
-            p.perturbation,
-            p.hold,
-        )
-        first_sig, tail, dt, h, phi = p.first_sigma, p.tail, p.dt, p.h, p.phi
-        N, m = c.N, c.m
-        net = c.network.interconnection
-        rep_rows, rep_slots = self.rep_rows, self.rep_slots
+        ce, dec, ism, pk, hold = p.control_every, p.decimate, p.ism, p.perturbation, p.hold
+        dt, h, phi = p.dt, p.h, p.phi
+        N = ctx.N
         r = 0
         X = st.X
         for s in range(n_steps + recf):
@@ -180,89 +208,101 @@ class _NumpyEngine:
             commit = s < n_steps
             t = k * dt
             is_ctrl = k % ce == 0
-            is_rec = k % dec == 0 or k == k_final
+            is_rec = k % dec == 0 or k == p.k_final
             if not commit and not is_rec:
                 break
             if pk == 3 and (k % hold == 0 or s == 0):
                 q = k // hold
-                u01 = _uniform_np(st.key[0], np.arange(N)[:, None], np.arange(m)[None, :], q)
-                st.G[:] = p.amplitude * (2.0 * u01 - 1.0)
-            DW = self._dw(net.apply(X))
-            sig = np.zeros((N, m))
-            if is_ctrl:
-                Zf = self.dictionary.transform(X)
-                u = _dot_seq(c.K, Zf)
-                if ism:
-                    us = u
-                    zd = _dot_seq(c.CF, Zf) + _dot_seq(c.C, DW)  # eq. transient_new
-                    sig = _dot_seq(c.C, X) + st.Zeta
-                    u = u - self._ism_law(sig, phi)
+                for j, c in enumerate(ctx.classes):
+                    u01 = _uniform_np(
+                        st.key[0], ctx.order[c.rows][:, None], np.arange(c.m)[None, :], q
+                    )
+                    st.G[c.rows, : c.m] = p.amplitude[j] * (2.0 * u01 - 1.0)
+            DWs = self._coupling(X)
+            ms = su = sx = mg = md = v = mx = 0.0
+            Us, D1 = [], []
+            for j, c in enumerate(ctx.classes):
+                Xk, DW, rows, m = X[c.rows, : c.n], DWs[j], c.rows, c.m
+                sig = np.zeros((c.hi - c.lo, m))
+                if is_ctrl:
+                    Zf = c.dictionary.transform(Xk)
+                    u = _dot_seq(c.K, Zf)
+                    if ism:
+                        us = u
+                        zd = _dot_seq(c.CF, Zf) + _dot_seq(c.C, DW)  # eq. transient_new
+                        sig = _dot_seq(c.C, Xk) + st.Zeta[rows, :m]
+                        u = u - self._ism_law(j, sig, phi)
+                        if commit:
+                            st.Zeta[rows, :m] = st.Zeta[rows, :m] - h * zd
+                            st.Zd[rows, :m], st.Us[rows, :m] = zd, us
                     if commit:
-                        st.Zeta[:] = st.Zeta - h * zd
-                        st.Zd[:], st.Us[:] = zd, us
-                if commit:
-                    st.U[:] = u
-            else:
-                u = st.U.copy()
-                if ism:
-                    lag = h - (k % ce) * dt  # zeta on the segment between two samples
-                    sig = _dot_seq(c.C, X) + (st.Zeta + lag * st.Zd)
-                    us, zd = st.Us, st.Zd
-            g = self._gamma(st, X, t)
-            fX = c.plant.f(X)
-            if ism and commit:
-                dl = _dot_seq(c.C, self._drift(fX, DW, us)) - zd
-                st.acc[6] = max(st.acc[6], float((dl * dl).sum(axis=1).max()))
-            d1 = self._deriv(X, DW, u, g, fX)
-            # reductions of this step
-            s2 = (sig * sig).sum(axis=1)
-            ms = float(s2.max())
-            su = float((u * u).sum())
-            sx = float((X * X).sum())
+                        st.U[rows, :m] = u
+                else:
+                    u = st.U[rows, :m].copy()
+                    if ism:
+                        lag = h - (k % ce) * dt  # zeta on the segment between two samples
+                        sig = _dot_seq(c.C, Xk) + (st.Zeta[rows, :m] + lag * st.Zd[rows, :m])
+                        us, zd = st.Us[rows, :m], st.Zd[rows, :m]
+                g = self._gamma(st, j, Xk, t)
+                fX = c.plant.f(Xk)
+                if ism and commit:
+                    dl = _dot_seq(c.C, self._deriv(j, Xk, DW, us, np.zeros_like(us), fX)) - zd
+                    md = max(md, float((dl * dl).sum(axis=1).max()))
+                D1.append(self._deriv(j, Xk, DW, u, g, fX))
+                Us.append(u)
+                # reductions of this step
+                ms = max(ms, float((sig * sig).sum(axis=1).max()))
+                su += float((u * u).sum())
+                sx += float((Xk * Xk).sum())
+                if is_rec:
+                    mg = max(mg, float((g * g).sum(axis=1).max()))
+                    v += float(np.einsum("ia,iab,ib->", Xk, c.P.reshape(-1, c.n, c.n), Xk))
+                    mx = max(mx, float(np.abs(Xk).max()))
+                    local, slots = self.reps[j]
+                    rec.x[r, slots, : c.n] = Xk[local]
+                    rec.sigma[r, slots, :m] = sig[local]
+                    rec.u[r, slots, :m] = u[local]
             st.acc[1] = max(st.acc[1], ms)
-            if k >= first_sig:
+            if k >= p.first_sigma:
                 st.acc[0] = max(st.acc[0], ms)
             if is_rec:
-                st.acc[5] = max(st.acc[5], float((g * g).sum(axis=1).max()))
-            if k >= tail:
+                st.acc[5] = max(st.acc[5], mg)
+            if ism and commit:
+                st.acc[6] = max(st.acc[6], md)
+            if k >= p.tail:
                 st.acc[3] += sx
                 st.acc[4] += 1.0
             if is_rec:
                 rec.step[r] = k
-                rec.agg[r, 0] = float(np.einsum("ia,iab,ib->", X, c.P.reshape(N, c.n, c.n), X))
-                rec.agg[r, 1] = math.sqrt(sx)
-                rec.agg[r, 2] = float(np.abs(X).max())
-                rec.agg[r, 3] = math.sqrt(ms)
-                rec.agg[r, 4] = math.sqrt(su / N)
-                rec.x[r, rep_slots] = X[rep_rows]
-                rec.sigma[r, rep_slots] = sig[rep_rows]
-                rec.u[r, rep_slots] = u[rep_rows]
+                rec.agg[r] = [v, math.sqrt(sx), mx, math.sqrt(ms), math.sqrt(su / N)]
                 r += 1
             if not commit:
                 break
             st.acc[2] += su
             if self.rk4:
-                half = 0.5 * dt
-                acc = d1.copy()
-                XA = X + half * d1
-                d2 = self._deriv(XA, self._dw(net.apply(XA)), u, self._gamma(st, XA, t + half))
-                acc += 2.0 * d2
-                XB = X + half * d2
-                d3 = self._deriv(XB, self._dw(net.apply(XB)), u, self._gamma(st, XB, t + half))
-                acc += 2.0 * d3
-                XA = X + dt * d3
-                d4 = self._deriv(XA, self._dw(net.apply(XA)), u, self._gamma(st, XA, t + dt))
-                X[:] = X + (dt / 6.0) * (acc + d4)
+                self._rk4(st, X, t, Us, D1)
             else:
-                X[:] = X + dt * d1
+                for c, d1 in zip(ctx.classes, D1, strict=True):
+                    X[c.rows, : c.n] = X[c.rows, : c.n] + dt * d1
         return r
 
-    def _ism_law(self, sig: np.ndarray, phi: float) -> np.ndarray:
-        """``Theta sigma / max(|sigma|, phi)`` (eq. ``ISM_U``; the sign of the scalar case)."""
-        th = self.ctx.Theta[:, None]
-        if sig.shape[1] == 1 and phi == 0.0:
-            return th * np.sign(sig)
-        den = np.sqrt((sig * sig).sum(axis=1)) if sig.shape[1] > 1 else np.abs(sig[:, 0])
-        den = np.maximum(den, phi)[:, None]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(den > 0.0, th * (sig / np.where(den > 0.0, den, 1.0)), 0.0)
+    def _rk4(self, st: State, X: np.ndarray, t: float, Us: list, D1: list) -> None:
+        """Stages 2-4 of the classical RK4 step from ``X`` (first derivatives ``D1``)."""
+        dt = self.schedule.dt
+        half = 0.5 * dt
+        cls = self.ctx.classes
+
+        def shifted(D: list, step: float) -> np.ndarray:
+            Y = X.copy()
+            for c, d in zip(cls, D, strict=True):
+                Y[c.rows, : c.n] = X[c.rows, : c.n] + step * d
+            return Y
+
+        acc = [d.copy() for d in D1]
+        D2 = self._stage(st, shifted(D1, half), t + half, Us)
+        acc = [a + 2.0 * d for a, d in zip(acc, D2, strict=True)]
+        D3 = self._stage(st, shifted(D2, half), t + half, Us)
+        acc = [a + 2.0 * d for a, d in zip(acc, D3, strict=True)]
+        D4 = self._stage(st, shifted(D3, dt), t + dt, Us)
+        for c, a, d in zip(cls, acc, D4, strict=True):
+            X[c.rows, : c.n] = X[c.rows, : c.n] + (dt / 6.0) * (a + d)

@@ -27,8 +27,7 @@ from ddism_lab.simulate.bounds import (
     step_amplification,
     transient_mismatch,
 )
-from ddism_lab.simulate.codegen import _KernelSpec
-from ddism_lab.simulate.context import _build_context, _Context
+from ddism_lab.simulate.context import _build_context, _Context, is_class_network
 from ddism_lab.simulate.engines import Engine, _dot_seq, make_engine
 from ddism_lab.simulate.params import (
     ACC_SLOTS,
@@ -214,12 +213,12 @@ def simulate(
     ctx = _build_context(network, block, run.controller, reorder=run.engine == "numba")
     st = _initial_state(ctx, run)
     schedule = _schedule(ctx, run)
-    checks = _Checks.of(network, block, run)
+    checks = _Checks.of(ctx, run)
     checks.warn_before(run, float(ism_region))
     engine_ = make_engine(
         run.engine,
         ctx,
-        _KernelSpec.build(network.plant, network.dictionary, ctx.pattern),
+        ctx.spec,
         _design_rows(ctx, run),
         schedule,
         integrator=run.integrator,
@@ -256,7 +255,7 @@ class _Run:
     converge_tol: float
     divergence_threshold: float
     perturbation: PerturbationSettings
-    amplitude: float
+    amplitudes: tuple[float, ...]  # per class
     hold: int
     horizon: float
     n_total: int
@@ -304,8 +303,9 @@ class _Run:
             pert = PerturbationSettings.from_config(
                 perturbation, key=f"{key}.perturbation", base=PerturbationSettings()
             )
-        amp = pert.resolved_amplitude(float(network.plant.gamma_bound), key=f"{key}.perturbation")
-        N, n = network.n_subsystems, network.n_states
+        dims = _class_dims(network)
+        amps = tuple(pert.resolved_amplitude(gb, key=f"{key}.perturbation") for _, _, _, gb in dims)
+        N, n = int(network.n_subsystems), max(d[1] for d in dims)
         hold = 1
         if pert.kind == "random":
             hold = _steps_of(pert.hold, dt, f"{key}.perturbation.hold", f"{key}.dt")
@@ -321,7 +321,9 @@ class _Run:
             box = None
         else:
             box = _box(x0, f"{key}.x0_box")
-            X0 = draw_initial_states(N, n, box, seed=seed, draw=draw)
+            X0 = np.zeros((N, n))
+            for members, n_k, _, _ in dims:  # each class draws with its own n (as alone)
+                X0[members, :n_k] = draw_initial_states(N, n_k, box, seed=seed, draw=draw)[members]
         rows = _representative_rows(kw["representatives"], N, f"{key}.representatives")
         kappa = kw["kappa"]
         have_kappa = kappa is not None and math.isfinite(float(kappa)) and float(kappa) > 0
@@ -329,10 +331,30 @@ class _Run:
             scenario=scenario, controller=controller, engine=engine, integrator=integrator,
             dt=dt, h=ce * dt, control_every=ce, phi=phi, decimate=dec, block_steps=bsteps,
             threads=threads, clf_floor_factor=factor, converge_tol=tol,
-            divergence_threshold=thr, perturbation=pert, amplitude=amp, hold=hold,
+            divergence_threshold=thr, perturbation=pert, amplitudes=amps, hold=hold,
             horizon=horizon, n_total=max(1, math.ceil(horizon / dt - 1e-9)), X0=X0, box=box,
             rows=rows, seed=seed, draw=draw, kappa=float(kappa) if have_kappa else None,
         )  # fmt: skip
+
+
+def _class_dims(network: Any) -> list[tuple[np.ndarray, int, int, float]]:
+    """``(members, n, m, Gamma)`` of each class (one class for a homogeneous network)."""
+    if is_class_network(network):
+        return [
+            (np.asarray(c.members, np.int64), c.plant.n_states, c.plant.n_inputs,
+             float(c.plant.gamma_bound))
+            for c in network.classes
+        ]  # fmt: skip
+    p = network.plant
+    return [(np.arange(network.n_subsystems), p.n_states, p.n_inputs, float(p.gamma_bound))]
+
+
+def _zeta0(ctx: _Context, X0s: np.ndarray) -> np.ndarray:
+    """``zeta(0) = -C x(0)`` per class (so ``sigma(0) = 0``), zero-padded."""
+    out = np.zeros((ctx.N, ctx.m))
+    for c in ctx.classes:
+        out[c.rows, : c.m] = -_dot_seq(c.C, X0s[c.rows, : c.n])
+    return out
 
 
 def _initial_state(ctx: _Context, run: _Run) -> State:
@@ -350,13 +372,15 @@ def _initial_state(ctx: _Context, run: _Run) -> State:
             0,
         )
         CPH, SPH = np.cos(phase)[ctx.order], np.sin(phase)[ctx.order]
+        for c in ctx.classes:  # unused phases of narrower classes
+            CPH[c.rows, c.m :] = SPH[c.rows, c.m :] = 0.0
     return State(
         X=X0s.copy(),
         Xn=np.empty_like(X0s),
         XA=np.zeros(buf),
         XB=np.zeros(buf),
         Acc=np.zeros(buf),
-        Zeta=-_dot_seq(ctx.C, X0s) if run.ism else np.zeros((N, m)),
+        Zeta=_zeta0(ctx, X0s) if run.ism else np.zeros((N, m)),
         U=np.zeros((N, m)),
         Us=np.zeros((N, m) if run.ism else (1, m)),
         Zd=np.zeros((N, m) if run.ism else (1, m)),
@@ -364,8 +388,8 @@ def _initial_state(ctx: _Context, run: _Run) -> State:
         CPH=CPH,
         SPH=np.zeros((1, m)) if pert.kind != "sine" else SPH,
         S=np.zeros(n),
-        gg=np.zeros(3 * max(m, 2)),
-        part=np.zeros(((N + _CHUNK - 1) // _CHUNK, 7)),
+        gg=np.zeros(ctx.spec.gg_size),
+        part=np.zeros(((N + _CHUNK - 1) // _CHUNK + len(ctx.classes), 7)),
         acc=np.zeros(len(ACC_SLOTS)),
         key=np.array([_stream_key(run.seed, "random", pert.seed)], dtype=np.uint64),
     )
@@ -388,7 +412,9 @@ def _schedule(ctx: _Context, run: _Run) -> Schedule:
         dt=run.dt,
         h=run.h,
         phi=run.phi,
-        amplitude=run.amplitude / math.sqrt(ctx.m),
+        amplitude=np.array(
+            [a / math.sqrt(c.m) for a, c in zip(run.amplitudes, ctx.classes, strict=True)]
+        ),
         omega=float(pert.frequency),
         t_step=float(pert.time),
         a2a_weight=float(ctx.a2a_weight),
@@ -405,6 +431,9 @@ def _design_rows(ctx: _Context, run: _Run) -> DesignArrays:
         indptr=ctx.indptr,
         indices=ctx.indices,
         weights=ctx.weights,
+        comps=ctx.comps,
+        sbase=ctx.sbase,
+        bounds=ctx.bounds,
         gid=ctx.order,
         rep_slot=rep_slot[ctx.order],
     )
@@ -425,25 +454,29 @@ class _Checks:
     n_stiff: int
 
     @classmethod
-    def of(cls, network: Network, block: Any, run: _Run) -> _Checks:
-        floor = clf_floor(
-            network,
-            block,
-            controller=run.controller,
-            control_period=run.h,
-            factor=run.clf_floor_factor,
-        )
-        band = float(sigma_band(network, block, control_period=run.h).max()) if run.ism else 0.0
-        mismatch = margin = None
-        if run.ism:
-            mismatch = float(transient_mismatch(network, block, run.X0).max())
-            margin = float(ism_margin(network, block).min())
-        amp = step_amplification(
-            network, block, dt=run.dt, control_period=run.h, integrator=run.integrator
-        )
-        return cls(
-            floor, band, run.kappa, mismatch, margin, float(amp.max()), int((amp >= 1).sum())
-        )
+    def of(cls, ctx: _Context, run: _Run) -> _Checks:
+        """The checks of every class, combined (floors add up, bands and mismatches take the
+        largest, margins the smallest)."""
+        floor, band, mismatch, margin, amp, stiff = 0.0, 0.0, 0.0, math.inf, 0.0, 0
+        one = len(ctx.classes) == 1
+        for c in ctx.classes:
+            net, block = c.view, c.block
+            floor += clf_floor(
+                net, block, controller=run.controller, control_period=run.h,
+                factor=run.clf_floor_factor,
+            )  # fmt: skip
+            a = step_amplification(
+                net, block, dt=run.dt, control_period=run.h, integrator=run.integrator
+            )
+            amp, stiff = max(amp, float(a.max())), stiff + int((a >= 1).sum())
+            if run.ism:
+                band = max(band, float(sigma_band(net, block, control_period=run.h).max()))
+                X0 = run.X0 if one else run.X0[ctx.order[c.rows], : c.n]
+                mismatch = max(mismatch, float(transient_mismatch(net, block, X0).max()))
+                margin = min(margin, float(ism_margin(net, block).min()))
+        if not run.ism:
+            return cls(floor, 0.0, run.kappa, None, None, amp, stiff)
+        return cls(floor, band, run.kappa, mismatch, margin, amp, stiff)
 
     def warn_before(self, run: _Run, region: float) -> None:
         """Say before the run what the checks already know: a stiff step, a start outside
@@ -497,6 +530,15 @@ def _advance_blocks(
     """Advance ``block_steps`` at a time; stream every block; stop when the state diverges."""
     out = _Outcome()
     n, m, R = ctx.n, ctx.m, run.rows.size
+    slot_rows = np.empty(R, np.int64)  # storage row of each recorded slot
+    pos = np.empty(ctx.N, np.int64)
+    pos[ctx.order] = np.arange(ctx.N)
+    slot_rows[:] = pos[run.rows]
+    pad = [
+        (np.flatnonzero((slot_rows >= c.lo) & (slot_rows < c.hi)), c.n, c.m)
+        for c in ctx.classes
+        if c.n < n or c.m < m
+    ]
     k = 0
     while True:
         n_adv = min(run.block_steps, run.n_total - k)
@@ -506,6 +548,9 @@ def _advance_blocks(
         got = engine.advance(st, rec, Window(k, n_adv, int(final)))
         if got != n_rec:  # pragma: no cover - internal consistency
             raise RuntimeError(f"kernel recorded {got} steps, expected {n_rec}")
+        for slots, n_k, m_k in pad:  # narrower classes: no such component
+            rec.x[:, slots, n_k:] = np.nan
+            rec.sigma[:, slots, m_k:] = rec.u[:, slots, m_k:] = np.nan
         chunk = SimChunk(
             scenario=run.scenario,
             t=rec.step * run.dt,
@@ -555,16 +600,24 @@ def _summarise(
     ctx: _Context, st: State, run: _Run, checks: _Checks, out: _Outcome, timing: dict
 ) -> SimResult:
     """The metrics of the run (see :func:`simulate`) and the final state in subsystem order."""
-    N, n = ctx.N, ctx.n
+    N = ctx.N
     inv = np.empty(N, np.int64)
     inv[ctx.order] = np.arange(N)
-    Xf = st.X[inv]
-    zeta_f = st.Zeta[inv]
-    gamma_bound = float(ctx.network.plant.gamma_bound)
+    finite = bool(np.isfinite(st.X).all())
+    X, Zeta = st.X.copy(), st.Zeta.copy()
+    n_states = 0
+    V_final = 0.0
     with np.errstate(invalid="ignore", over="ignore"):
-        final_inf = float(np.abs(Xf).max())
-        V_final = float(np.einsum("ia,iab,ib->", st.X, ctx.P.reshape(N, n, n), st.X))
-        rms = math.sqrt(st.acc[3] / (st.acc[4] * N * n)) if st.acc[4] > 0 else float("nan")
+        for c in ctx.classes:  # narrower classes' padding is NaN in the outputs
+            x = st.X[c.rows, : c.n]
+            V_final += float(np.einsum("ia,iab,ib->", x, c.P.reshape(-1, c.n, c.n), x))
+            X[c.rows, c.n :] = np.nan
+            Zeta[c.rows, c.m :] = np.nan
+            n_states += (c.hi - c.lo) * c.n
+        Xf, zeta_f = X[inv], Zeta[inv]
+        final_inf = float(np.nanmax(np.abs(Xf))) if finite else math.inf
+        rms = math.sqrt(st.acc[3] / (st.acc[4] * n_states)) if st.acc[4] > 0 else float("nan")
+    gamma_bound = min(float(c.spec.gamma_bound) for c in ctx.classes)
     max_g = math.sqrt(st.acc[5])
     if run.perturbation.kind == "plant" and max_g > gamma_bound * (1 + 1e-9):
         warnings.warn(
@@ -572,7 +625,7 @@ def _summarise(
             f"{gamma_bound:g}: the design bound of eq. Theta is violated",
             stacklevel=3,
         )
-    sig = _sigma_summary(st, run, checks, finite=bool(np.isfinite(st.X).all()))
+    sig = _sigma_summary(st, run, checks, finite=finite)
     status, message = _status(run, checks, out, sig)
     diverged = out.status == "diverged"
     have_kappa = checks.kappa is not None
@@ -590,10 +643,13 @@ def _summarise(
         "N": N,
         "x0_box": list(run.box) if run.box is not None else None,
         "draw": run.draw,
-        "perturbation": {**run.perturbation.to_dict(), "amplitude": run.amplitude},
+        "perturbation": {
+            **run.perturbation.to_dict(),
+            "amplitude": run.amplitudes[0] if len(run.amplitudes) == 1 else list(run.amplitudes),
+        },
         "representatives": run.rows.tolist(),
         "final_norm_inf": final_inf,
-        "final_norm": float(np.sqrt(np.sum(Xf * Xf))),
+        "final_norm": float(np.sqrt(np.nansum(Xf * Xf))) if finite else math.inf,
         "V0": out.V0,
         "V_final": V_final,
         "kappa": checks.kappa if have_kappa else None,

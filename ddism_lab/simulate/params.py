@@ -83,10 +83,15 @@ class State(NamedTuple):
 class DesignArrays(NamedTuple):
     """Per-subsystem rows in storage order and the interconnection.
 
-    ``PR`` packs ``K_i``, ``C_i F_i``, ``C_i`` and ``Theta_i`` per row (offsets from the kernel
-    spec's layout), ``P`` is ``P_i`` flattened, ``indptr``/``indices``/``weights`` the
-    in-edges (CSR over storage rows), ``gid`` the subsystem index of each row (random streams
-    are keyed by it) and ``rep_slot`` the recorded slot of each row (-1: not recorded).
+    ``PR`` packs ``K_i``, ``C_i F_i``, ``C_i`` and ``Theta_i`` per row (offsets from the class
+    spec's layout; rows of a narrower class are zero-padded), ``P`` is ``P_i`` flattened.
+    The coupling: with a pattern (one class) ``indptr``/``indices``/``weights`` are the
+    in-edges (CSR over storage rows); with a matrix (several classes) they are the CSR rows
+    of ``D`` over the stacked states, ``indices``/``comps`` the (storage row, component) of
+    each entry and ``sbase[i]`` the stacked index of row ``i``'s first state. ``bounds`` are
+    the row ranges of the classes (``[0, N]`` for one), ``gid`` the subsystem index of each
+    row (random streams are keyed by it) and ``rep_slot`` the recorded slot of each row (-1:
+    not recorded).
     """
 
     PR: np.ndarray
@@ -94,6 +99,9 @@ class DesignArrays(NamedTuple):
     indptr: np.ndarray
     indices: np.ndarray
     weights: np.ndarray
+    comps: np.ndarray
+    sbase: np.ndarray
+    bounds: np.ndarray
     gid: np.ndarray
     rep_slot: np.ndarray
 
@@ -156,8 +164,10 @@ class Schedule(NamedTuple):
         Rows per chunk of the (parallel) reductions.
     dt, h, phi : float
         Integration step, control period, boundary layer.
-    amplitude, omega, t_step : float
-        Per-component perturbation amplitude, sine frequency, step switch-on time.
+    amplitude : ndarray
+        Per-component perturbation amplitude of each class.
+    omega, t_step : float
+        Sine frequency, step switch-on time.
     a2a_weight : float
         Weight of the all-to-all coupling.
     """
@@ -175,7 +185,7 @@ class Schedule(NamedTuple):
     dt: float
     h: float
     phi: float
-    amplitude: float
+    amplitude: np.ndarray
     omega: float
     t_step: float
     a2a_weight: float
