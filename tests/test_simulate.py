@@ -603,3 +603,114 @@ def test_progress_lines_in_simulated_seconds(capsys):
     assert err[0] == "sim ism: 0.009/0.05 s simulated (18%)"
     assert err[1] == "sim ism: 0.014/0.05 s simulated (28%)" and len(err) == 9
     assert err[-1] == "sim ism: done (0.05 s simulated, status ok)"
+
+
+# ------------------------------------------------------------------ networks of classes
+class _Class:
+    def __init__(self, name, plant, dictionary, members):
+        self.name, self.plant, self.dictionary = name, plant, dictionary
+        self.members = np.asarray(members, np.int64)
+
+
+class _ClassRing:
+    """A network described by classes (the interface simulate() takes): a ring whose
+    coupling block from a sender of class b to a receiver of class a is 0.01 Pi_ab (the
+    rectangular identity)."""
+
+    def __init__(self, classes, N):
+        self.classes, self.n_subsystems = classes, N
+
+    def coupling_matrix(self):
+        import scipy.sparse as sps
+
+        cls_of = np.empty(self.n_subsystems, np.int64)
+        pos = np.empty(self.n_subsystems, np.int64)
+        sizes = [c.members.size * c.plant.n_states for c in self.classes]
+        off = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        start = np.empty(self.n_subsystems, np.int64)
+        for k, c in enumerate(self.classes):
+            cls_of[c.members], pos[c.members] = k, np.arange(c.members.size)
+            start[c.members] = off[k] + np.arange(c.members.size) * c.plant.n_states
+        rr, cc, vv = [], [], []
+        N = self.n_subsystems
+        for i in range(N):
+            for j in ((i - 1) % N, (i + 1) % N):
+                na = self.classes[cls_of[i]].plant.n_states
+                nb = self.classes[cls_of[j]].plant.n_states
+                for a in range(min(na, nb)):
+                    rr.append(start[i] + a)
+                    cc.append(start[j] + a)
+                    vv.append(0.01)
+        return sps.csr_matrix((vv, (rr, cc)), shape=(off[-1], off[-1])), off
+
+
+def _three_state_class(S: int):
+    """A 3-state, 2-input class from config strings with a cancelling controller."""
+    spec = PlantSpec.from_config(
+        {"f": ["x2 - x1", "x1*x3 + sin(x1)", "-x3 + x2**2"], "B": [[0, 0], [1, 0], [0, 1]],
+         "gamma": ["3*sin(40*t)", "3*cos(20*t)"], "gamma_bound": 4.25},
+        key="plant",
+    )  # fmt: skip
+    d = Dictionary.from_config(
+        {"kind": "custom", "terms": ["x1*x3", "sin(x1)", "x2**2"], "n_states": 3}
+    )
+    A = np.zeros((3, d.n_features))
+    A[0, 0], A[0, 1], A[2, 2] = -1.0, 1.0, -1.0
+    A[1, d.index("x1*x3")] = A[1, d.index("sin(x1)")] = A[2, d.index("x2**2")] = 1.0
+    K = np.zeros((2, d.n_features))
+    K[0, :3] = [-2.0, -5.0, 0.0]
+    K[0, d.index("x1*x3")] = K[0, d.index("sin(x1)")] = -1.0
+    K[1, 2], K[1, d.index("x2**2")] = -3.0, -1.0
+    B = np.asarray(spec.B, float)
+    block = DesignBlock.empty(np.arange(S), 3, 2, d.n_features)
+    block.K[:], block.F[:] = K, A + B @ K
+    block.C[:] = [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    block.B_hat[:] = B
+    block.P[:] = np.eye(3)
+    block.scalars["Theta"][:] = 4.3
+    return spec, d, block
+
+
+def _mixed_ring(N: int):
+    half = N // 2
+    net2, block2 = _string_plant(half)
+    spec3, d3, block3 = _three_state_class(N - half)
+    classes = [
+        _Class("two", net2.plant, net2.dictionary, np.arange(0, N, 2)),
+        _Class("three", spec3, d3, np.arange(1, N, 2)),
+    ]
+    return _ClassRing(classes, N), [block2, block3]
+
+
+@pytest.mark.parametrize(
+    "integrator", ["euler", pytest.param("rk4", marks=pytest.mark.slow)]
+)
+def test_networks_of_classes_run_in_the_fused_kernel_and_agree_with_numpy(integrator):
+    net, blocks = _mixed_ring(24)
+    kw = dict(x0=1.0, horizon=0.05, representatives=[0, 1, 5], integrator=integrator,
+              perturbation={"kind": "random", "hold": 2e-3}, control_period=2e-4)  # fmt: skip
+    got = {}
+    for engine in ("numpy", "numba"):
+        chunks: list[SimChunk] = []
+        got[engine] = (simulate(net, blocks, engine=engine, callbacks=[chunks.append], **kw), chunks)
+    (a, ca), (b, cb) = got["numpy"], got["numba"]
+    assert a.status == b.status == "ok", (a.message, b.message)
+    assert a.x_final.shape == (24, 3) and np.isnan(a.x_final[0::2, 2]).all()
+    # to rounding (the discontinuous ISM law amplifies the last bits over the run)
+    tol = 1e-9 * np.nanmax(np.abs(a.x_final))
+    np.testing.assert_allclose(b.x_final, a.x_final, rtol=0, atol=tol)
+    np.testing.assert_allclose(b.zeta_final, a.zeta_final, rtol=0, atol=tol)
+    for key in ("V_final", "max_abs_sigma", "sliding_mismatch", "control_effort", "clf_floor"):
+        assert b.metrics[key] == pytest.approx(a.metrics[key], rel=1e-8, abs=1e-15), key
+    xa, xb = _collect(ca)["x"], _collect(cb)["x"]
+    assert np.isnan(xa[:, 0, 2]).all() and np.isfinite(xa[:, 1]).all()  # 2-state rep padded
+    np.testing.assert_allclose(xb, xa, rtol=0, atol=tol)
+    # each class draws x(0) as it would alone (per subsystem index, with its own n)
+    x0 = draw_initial_states(24, 3, 1.0, seed=0)
+    assert np.array_equal(_collect(ca)["x"][0, 1], x0[1])
+
+
+def test_a_class_network_needs_one_block_per_class():
+    net, blocks = _mixed_ring(8)
+    with pytest.raises(SimulationError, match="one design block per class"):
+        simulate(net, blocks[:1], x0=1.0, horizon=1e-3)

@@ -617,7 +617,7 @@ def _summarise(
         Xf, zeta_f = X[inv], Zeta[inv]
         final_inf = float(np.nanmax(np.abs(Xf))) if finite else math.inf
         rms = math.sqrt(st.acc[3] / (st.acc[4] * n_states)) if st.acc[4] > 0 else float("nan")
-    gamma_bound = min(float(c.spec.gamma_bound) for c in ctx.classes)
+    gamma_bound = max(float(c.spec.gamma_bound) for c in ctx.classes)
     max_g = math.sqrt(st.acc[5])
     if run.perturbation.kind == "plant" and max_g > gamma_bound * (1 + 1e-9):
         warnings.warn(
