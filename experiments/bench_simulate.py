@@ -5,10 +5,13 @@ then times 5 s of simulation at dt=1e-4 with the fused numba kernel (1 and 2 thr
 plain per-step numpy engine on a shorter horizon (its rate is per subsystem-step, so it
 extrapolates), a plant/dictionary given only as config strings, and a ring of N=100,000
 subsystems for 1 s (the ring's designed controllers tiled over the larger ring) with its
-peak memory. Run from the repository root::
+peak memory, and a heterogeneous ring of N=2000 (``experiment=mixed_ring``: half the paper's
+2-state subsystem, half a 3-state 2-input class, designed per class) beside the homogeneous
+paper ring, both in the same fused kernel and the same run. Run from the repository root::
 
     python experiments/bench_simulate.py            # full (a few minutes)
     python experiments/bench_simulate.py --quick    # 1 s horizons, N=20,000 large ring
+    python experiments/bench_simulate.py --hetero   # only heterogeneous vs homogeneous (~2 min)
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import argparse
 import resource
 import time
+import warnings
 
 import numpy as np
 
@@ -92,8 +96,51 @@ def custom_network(N: int) -> tuple[Network, DesignBlock]:
     return Network(spec, d, ring(N, 0.01), np.array([[0.0, 1.0], [1.0, 0.0]])), block
 
 
+def design_mixed_ring(N: int):
+    """The heterogeneous ring of ``conf/experiment/mixed_ring.yaml`` with N subsystems."""
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+
+    from ddism_lab.mixed import build_mixed_network, design_mixed
+    from ddism_lab.util import to_plain
+
+    with initialize_config_dir(config_dir=str(Path(CONF).resolve()), version_base="1.3"):
+        cfg = compose(
+            "config",
+            overrides=["experiment=mixed_ring", f"topology.n_subsystems={N}",
+                       "parallel.progress=false"],
+        )  # fmt: skip
+    t0 = time.perf_counter()
+    mixed = build_mixed_network(to_plain(cfg))
+    d = design_mixed(mixed)
+    assert d.certificate.certified, d.certificate.message
+    print(f"designed mixed_ring: N={N} in {time.perf_counter() - t0:.1f} s")
+    return mixed, d.blocks
+
+
+def hetero_vs_homogeneous(ring_res, rows: list, horizon: float) -> None:
+    """Rates per subsystem-step of the heterogeneous ring and the paper ring, same run."""
+    mixed, blocks = design_mixed_ring(ring_res.network.n_subsystems)
+    print(f"\nheterogeneous vs homogeneous ring (N=2000, ISM, {horizon} s, Euler, 1 thread):")
+    rates = {}
+    for _ in range(2):  # alternate, so both see the same machine load
+        a = run_case("paper ring (1 class)", ring_res.network, ring_res.block,
+                     horizon=horizon, rows=rows)  # fmt: skip
+        b = run_case("mixed ring (2 classes: n=2/m=1, n=3/m=2)", mixed, blocks,
+                     horizon=horizon, rows=rows)  # fmt: skip
+        rates.setdefault("homogeneous", []).append(a.metrics["subsystem_steps_per_s"])
+        rates.setdefault("heterogeneous", []).append(b.metrics["subsystem_steps_per_s"])
+    hom, het = max(rates["homogeneous"]), max(rates["heterogeneous"])
+    print(f"  best of 2: homogeneous {hom:.3g}, heterogeneous {het:.3g} subsystem-steps/s: "
+          f"the heterogeneous ring runs at {het / hom:.2f} of the homogeneous rate "
+          f"(goal >= 0.5)")  # fmt: skip
+
+
 def run_case(label, net, block, *, horizon, rows, **kw):
-    r = simulate(net, block, scenario="ism", x0=kw.pop("x0", 1.0), horizon=horizon, **kw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the mixed class's |gamma| beside the other's bound
+        r = simulate(net, block, scenario="ism", x0=kw.pop("x0", 1.0), horizon=horizon, **kw)
     m = r.metrics
     rows.append(
         (
@@ -119,11 +166,16 @@ def run_case(label, net, block, *, horizon, rows, **kw):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="1 s horizons, N=20,000 large ring")
+    ap.add_argument("--hetero", action="store_true", help="only heterogeneous vs homogeneous")
     args = ap.parse_args()
     T = 1.0 if args.quick else 5.0
     big = 20_000 if args.quick else 100_000
     rows: list[tuple] = []
+    if args.hetero:
+        hetero_vs_homogeneous(design("paper_ring"), rows, horizon=1.0)
+        return
     nets = {k: design(f"paper_{k}") for k in ("ring", "fully_connected", "binary_tree")}
+    hetero_vs_homogeneous(nets["ring"], rows, horizon=T)
     print("\nfused numba kernel vs plain numpy (ISM, x(0) in [-1, 1], dt=1e-4, Euler):")
     for name, res in nets.items():
         for threads in (1, 2):
