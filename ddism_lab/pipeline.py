@@ -439,8 +439,9 @@ def _simulate_and_record(network, block, cert, settings, table, out, plain, *, l
 
         t0 = time.perf_counter()
         result = simulate_from_config(
-            network, block, cert, settings.sim, seed=settings.seed, out_dir=out, callbacks=[rec]
-        )
+            network, block, cert, settings.sim, seed=settings.seed, out_dir=out, callbacks=[rec],
+            ism_region=settings.ism.region,
+        )  # fmt: skip
         result["wall_s"] = time.perf_counter() - t0
         for name, sm in result.get("scenarios", {}).items():
             log_fn(

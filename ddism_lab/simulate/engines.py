@@ -10,8 +10,10 @@ reference the kernel is tested against.
 
 from __future__ import annotations
 
+import logging
 import math
 import time
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -23,6 +25,8 @@ from ddism_lab.simulate.params import DesignArrays, Records, Schedule, State, Wi
 from ddism_lab.simulate.rng import _uniform_np
 
 __all__ = ["Engine", "make_engine"]
+
+log = logging.getLogger("ddism_lab")
 
 
 class Engine(Protocol):
@@ -72,14 +76,26 @@ class _NumbaEngine:
             numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
             name += "_par"
         self.fn = getattr(module, name)
+        self.name = name
+        self.module_path = Path(module.__file__)
         self.compile_s = 0.0
 
     def warm_up(self, st: State, n_rep: int) -> None:
         """Compile (or load from the on-disk cache) before timing: a call with no steps."""
         t0 = time.perf_counter()
         n, m = st.X.shape[1], st.U.shape[1]
+        cache = self.module_path.parent / "__pycache__"
+        fresh = self.fn.signatures == [] and not any(
+            cache.glob(f"{self.module_path.stem}._{self.name}_py-*.nbi")
+        )
+        if fresh:
+            log.info(
+                "compiling the simulation kernel %s (%s) ...", self.name, self.module_path.name
+            )
         self.advance(st, Records.empty(0, n_rep, n, m), Window(0, 0, 0))
         self.compile_s = time.perf_counter() - t0
+        if fresh:
+            log.info("compiled the simulation kernel %s in %.1f s", self.name, self.compile_s)
 
     def advance(self, st: State, rec: Records, window: Window) -> int:
         return int(self.fn(*st, *self.design, *rec, *window, *self.schedule))

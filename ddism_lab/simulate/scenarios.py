@@ -11,12 +11,13 @@ import logging
 import os
 import queue as queue_mod
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from ddism_lab.network import Network
 from ddism_lab.recorders.base import SimChunk
+from ddism_lab.simulate.context import is_class_network
 from ddism_lab.simulate.loop import simulate
 from ddism_lab.simulate.progress import ScenarioProgress
 from ddism_lab.simulate.settings import ScenarioSettings, SimSettings
@@ -71,9 +72,28 @@ class _Job:
         return res.metrics
 
 
+def _gamma_bound(network: Any) -> float:
+    """``Gamma`` of the network (the smallest over its classes)."""
+    if is_class_network(network):
+        return min(float(c.plant.gamma_bound) for c in network.classes)
+    return float(network.plant.gamma_bound)
+
+
 def _worker(job: _Job, chunks: Any) -> dict:
     """Worker side: run one scenario, sending every chunk to the parent as it is made."""
     return job.run([chunks.put])
+
+
+def _compile_here(jobs: Sequence[_Job]) -> None:
+    """Compile the kernel in this process (one step of the first scenario) before the
+    workers start: they then load it from numba's on-disk cache instead of each compiling
+    it (every scenario of a run shares one kernel: the controller, the perturbation and the
+    initial box are run-time arguments)."""
+    job = jobs[0]
+    if job.settings.engine != "numba":
+        return
+    one_step = replace(job.scenario, horizon=job.settings.dt)
+    replace(job, scenario=one_step).run([])
 
 
 def _run_here(jobs: Sequence[_Job], sinks: Sequence[Callback]) -> dict[str, dict]:
@@ -129,7 +149,8 @@ def simulate_from_config(
     Parameters
     ----------
     network, block : Network, DesignBlock
-        The designed network (``RunResult.network``, ``RunResult.block``).
+        The designed network (``RunResult.network``, ``RunResult.block``), or a network of
+        classes with one block per class (see :func:`~ddism_lab.simulate.simulate`).
     certificate : NetworkCertificate
         Its ``kappa`` is the decay rate of the CLF test.
     sim_cfg : mapping
@@ -156,7 +177,7 @@ def simulate_from_config(
     settings = SimSettings.from_config(sim_cfg)
     if not settings.enabled:
         return {"enabled": False, "settings": settings.to_dict(), "scenarios": {}, "figures": []}
-    settings.check(n_subsystems=network.n_subsystems, gamma_bound=network.plant.gamma_bound)
+    settings.check(n_subsystems=network.n_subsystems, gamma_bound=_gamma_bound(network))
     kappa = None
     if certificate is not None and getattr(certificate, "certified", False):
         kappa = float(certificate.kappa)
@@ -181,6 +202,7 @@ def simulate_from_config(
         if n_jobs <= 1:
             results = _run_here(jobs, sinks)
         else:
+            _compile_here(jobs)
             results = _run_in_workers(jobs, sinks, n_jobs)
         for name, metrics in results.items():
             progress.finish(name, metrics["status"], metrics["t_final"])
