@@ -686,6 +686,50 @@ must not contain the receiver itself)
         mat.has_sorted_indices = True
         return mat
 
+    def subnetwork(self, members: Any) -> Interconnection:
+        """The edges among ``members`` only, re-indexed ``0..S-1`` in the order of ``members``.
+
+        ``members`` must be sorted and distinct. Used for one class of a network of several
+        classes: its own edges, whose small-gain sums are part of the network's.
+
+        Examples
+        --------
+        >>> sub = ring(6, 0.5).subnetwork([0, 1, 2])
+        >>> sub.n_subsystems, sub.n_edges, sub.senders(1)[0].tolist()
+        (3, 2, [0])
+        """
+        members = np.asarray(members, dtype=np.int64)
+        S = int(members.size)
+        if (
+            S == 0
+            or np.any(np.diff(members) <= 0)
+            or members[0] < 0
+            or members[-1] >= self.n_subsystems
+        ):
+            raise TopologyError(
+                f"subnetwork: members must be sorted, distinct and within 0..{self.n_subsystems - 1}"
+            )
+        name = f"{self.name}[{S} of {self.n_subsystems}]"
+        if self.kind == "all_to_all":
+            return Interconnection(name, S, "all_to_all", weight=self.weight, params=self.params)
+        local = np.full(self.n_subsystems, -1, dtype=np.int64)
+        local[members] = np.arange(S)
+        rows = self._row_ids
+        keep = (local[rows] >= 0) & (local[self.indices] >= 0)
+        recv = local[rows[keep]]
+        indptr = np.zeros(S + 1, dtype=np.int64)
+        np.cumsum(np.bincount(recv, minlength=S), out=indptr[1:])
+        return Interconnection(
+            name,
+            S,
+            "sparse",
+            indptr,
+            local[self.indices[keep]],
+            self.weights[keep],
+            None,
+            self.params,
+        )
+
     def nbytes(self, *, include_cache: bool = False) -> int:
         """Bytes held by the stored arrays (``O(N + E)``; ``O(1)`` for all-to-all).
 

@@ -1,4 +1,4 @@
-"""Heterogeneous networks (ddism_lab.mixed) and bounded multi-input gains (design.gain_weight)."""
+"""Networks of several subsystem classes (one pipeline) and bounded multi-input gains."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import functools
 import json
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 from conftest import compose
 
@@ -15,9 +16,12 @@ from ddism_lab.design.algorithm import DesignSettings, design_dataset
 from ddism_lab.design.ism import ISMSettings
 from ddism_lab.design.iss import ISSSettings, ISSSettingsError
 from ddism_lab.dictionary import Dictionary
-from ddism_lab.mixed import build_mixed_network, design_mixed, mixed_figures, simulate_mixed
+from ddism_lab.figures import class_figures
+from ddism_lab.network_config import network_from_config
+from ddism_lab.network_design import design_classes
 from ddism_lab.pipeline import run
 from ddism_lab.plant import Plant, PlantSpec
+from ddism_lab.simulate_classes import simulate_classes
 from ddism_lab.util import to_plain
 
 
@@ -29,8 +33,9 @@ def _cfg(*overrides: str) -> dict:
 
 @functools.cache
 def _designed():
-    mixed = build_mixed_network(_cfg())
-    return design_mixed(mixed)
+    cfg = _cfg()
+    network = network_from_config(cfg)
+    return design_classes(network, network.classes[0].settings)
 
 
 def test_mixed_ring_is_certified_with_bounded_gains():
@@ -58,13 +63,13 @@ def test_mixed_ring_is_certified_with_bounded_gains():
 
 def test_mixed_ring_ism_converges_and_iss_only_keeps_fluctuating(tmp_path):
     d = _designed()
-    ism = simulate_mixed(d, controller="ism", x0=1.0, horizon=2.5)
+    ism = simulate_classes(d, controller="ism", x0=1.0, horizon=2.5)
     assert ism["band_ok"], (ism["max_abs_sigma_after_first_step"], ism["sigma_band"])
     assert ism["sigma_band"] == pytest.approx(1e-4 * (20.1 + 20.0), rel=1e-3)
     assert ism["clf_bound_ok"] and ism["converged"] and ism["final_norm_inf"] < 0.05
-    figs = mixed_figures({"ism": ism}, ["paper", "two_input3"], tmp_path, ("png",))
-    assert [p.rsplit("/", 1)[-1] for p in figs] == ["mixed_ism.png"]
-    iss = simulate_mixed(d, controller="iss_only", x0=1.0, horizon=1.5)
+    figs = class_figures({"ism": ism}, ["paper", "two_input3"], tmp_path, ("png",))
+    assert [p.rsplit("/", 1)[-1] for p in figs] == ["classes_ism.png"]
+    iss = simulate_classes(d, controller="iss_only", x0=1.0, horizon=1.5)
     assert iss["clf_bound_ok"] and not iss["converged"]
     assert iss["final_norm_inf"] > 10 * ism["final_norm_inf"]
     # both classes converge, not only the slower-decaying one
@@ -107,9 +112,19 @@ def test_run_writes_per_class_artefacts(tmp_path):
     assert res.metrics["certified"] and res.metrics["n_certified"] == 40
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert [c["name"] for c in m["classes"]] == ["paper", "two_input3"]
-    assert m["classes"][1]["T"] == [20] and m["classes"][0]["T"] == [10]
-    for name in ("paper", "two_input3"):
-        assert (tmp_path / f"design_{name}.parquet").exists()
+    assert m["classes"][1]["T_used"] == [20] and m["classes"][0]["T_used"] == [10]
+    assert m["classes"][1]["n_states"] == 3 and m["n_classes"] == 2
+    # per class and network extremes of every per-subsystem scalar
+    theta = [c["extremes"]["Theta"]["max"] for c in m["classes"]]
+    assert m["extremes"]["Theta"]["max"] == max(theta)
+    # one design.parquet, a class column, global indices, K of each class's own shape
+    table = pq.read_table(tmp_path / "design.parquet").to_pydict()
+    assert sorted(table["i"]) == list(range(40))
+    kinds = dict(zip(table["i"], table["class"], strict=True))
+    assert {kinds[0], kinds[1]} == {"paper", "two_input3"} and kinds[2] == "paper"
+    K = dict(zip(table["i"], table["K"], strict=True))
+    assert np.asarray(K[0]).shape == (1, 9) and np.asarray(K[1]).shape == (2, 8)
+    assert not list(tmp_path.glob("design_*.parquet"))
     assert (tmp_path / "config.yaml").exists() and (tmp_path / "COMPLETE").exists()
 
 
@@ -131,15 +146,15 @@ def test_bad_class_configs_name_the_class_and_key(change, needle):
     cfg = _cfg("design.max_rounds=1")
     cfg["classes"][1].update(change)
     with pytest.raises(ConfigError, match=needle):
-        build_mixed_network(cfg)
+        network_from_config(cfg)
 
 
 def test_bad_coupling_pattern_shape():
     cfg = _cfg()
     cfg["coupling_patterns"]["paper<-two_input3"] = [[1.0, 0.0], [0.0, 1.0]]
     with pytest.raises(ConfigError, match=r"shape \(2, 2\); it must be n_recv x n_send = 2 x 3"):
-        build_mixed_network(cfg)
+        network_from_config(cfg)
     cfg = _cfg()
     cfg["coupling_patterns"]["paper<-motor"] = [[1.0]]
     with pytest.raises(ConfigError, match="receiver<-sender"):
-        build_mixed_network(cfg)
+        network_from_config(cfg)

@@ -1,6 +1,6 @@
 # @package _global_
-# Beyond the paper: a heterogeneous ring (ddism_lab.mixed). Even subsystems are the paper's
-# 2-state, single-input subsystem; odd ones a 3-state, 2-input subsystem with its own
+# Beyond the paper: a heterogeneous ring, two subsystem classes (ddism_lab.network). Even
+# subsystems are the paper's 2-state, single-input subsystem; odd ones a 3-state, 2-input one with its own
 # nonlinearities and dictionary. Each class runs Algorithm 1 with its own data/design/ism
 # settings; Theorem 3 is composed over the whole ring; the closed loop is simulated with ISM.
 defaults:

@@ -1,0 +1,332 @@
+"""The design of a network: Algorithm 1 per class of subsystems, Theorem 3 over all ``N``.
+
+Nothing in the method is specific to one class: Theorem 2 and Lemmas 1/3 are per subsystem,
+and Theorem 3 (eq. ``comp con``) only needs ``kappa_i, rho_i, alpha1_i`` and the edges. So
+every class runs Algorithm 1 (:func:`design_network`, in parallel shards, with the class's own
+settings and seed stream), composing within the class over the class's own edges (a part of
+every ``Xi_j`` sum, so a class that fails there fails the network too, and its binding
+subsystems are collected again), and the network certificate is then composed once over all
+``N`` subsystems and all edges (:func:`design_classes`). A homogeneous network is one class:
+the two compositions coincide.
+
+This module drives the plant-side work (data collection in worker processes); the designer
+itself (:mod:`ddism_lab.design`) receives data, the dictionary, ``D_i`` and the bound only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ddism_lab.config import RunSettings
+from ddism_lab.data import collect_trajectories
+from ddism_lab.design.algorithm import DesignBlock, design_dataset, run_algorithm1
+from ddism_lab.design.compose import NetworkCertificate, NetworkCLF, check_small_gain
+from ddism_lab.design.status import Status
+from ddism_lab.dictionary import Dictionary
+from ddism_lab.network import Network
+from ddism_lab.parallel import execute, plan_shards
+from ddism_lab.plant import Plant, PlantSpec
+
+__all__ = [
+    "NetworkDesign",
+    "design_classes",
+    "design_network",
+    "design_shard_task",
+    "tune_kappa",
+]
+
+
+@dataclass
+class NetworkDesign:
+    """The designed network: one block per class (local indices) and the certificate.
+
+    Attributes
+    ----------
+    network : Network
+    blocks : list of DesignBlock
+        ``blocks[k]`` holds class ``k``'s subsystems, ``index`` local to the class (the global
+        index of row ``r`` is ``network.classes[k].members[blocks[k].index[r]]``).
+    certificate : NetworkCertificate
+        Theorem 3 over all ``N`` subsystems (global order).
+    reports : list of list
+        Algorithm 1's round reports, per class.
+    lost_shards : list of dict
+        Shards whose worker died (their subsystems carry ``worker_lost``).
+    stage_s : dict of str -> float
+        Seconds per stage summed over subsystems (and the compositions).
+    wall_s : float
+    tuning : dict or None
+        The ``design.tune_kappa`` summary (one class only).
+    """
+
+    network: Network
+    blocks: list[DesignBlock]
+    certificate: NetworkCertificate
+    reports: list[list]
+    lost_shards: list[dict] = field(default_factory=list)
+    stage_s: dict = field(default_factory=dict)
+    wall_s: float = 0.0
+    tuning: dict | None = None
+
+    @property
+    def block(self) -> DesignBlock:
+        """The one block of a homogeneous network."""
+        if len(self.blocks) != 1:
+            raise AttributeError(
+                f"design.block is defined for one class; this network has {len(self.blocks)}: "
+                "use design.blocks[k]"
+            )
+        return self.blocks[0]
+
+    def global_index(self, k: int) -> np.ndarray:
+        """Global indices of the rows of ``blocks[k]``."""
+        return self.network.classes[k].members[self.blocks[k].index]
+
+    def global_scalar(self, key: str) -> np.ndarray:
+        """A per-subsystem scalar (e.g. ``alpha1``) in global order, shape (N,)."""
+        out = np.full(self.network.n_subsystems, np.nan)
+        for k, b in enumerate(self.blocks):
+            out[self.global_index(k)] = b.scalars[key]
+        return out
+
+    def ok(self) -> np.ndarray:
+        """Certified and verified subsystems in global order, shape (N,)."""
+        out = np.zeros(self.network.n_subsystems, bool)
+        for k, b in enumerate(self.blocks):
+            out[self.global_index(k)] = b.ok
+        return out
+
+    def clf(self) -> NetworkCLF:
+        """The network CLF ``V = sum_i x_i' P_i x_i`` (one class)."""
+        return NetworkCLF(self.block.P)
+
+
+# ---------------------------------------------------------------- worker side
+_WORKER: dict[str, Any] = {}
+
+
+def _compiled(plant: dict, dictionary: dict) -> tuple[Plant, Dictionary]:
+    key = json.dumps([plant, dictionary], sort_keys=True)
+    hit = _WORKER.get(key)
+    if hit is None:
+        spec = PlantSpec.from_config(plant)
+        hit = (Plant(spec), Dictionary.from_spec(dictionary))
+        _WORKER[key] = hit
+    return hit
+
+
+def design_shard_task(task: dict) -> DesignBlock:
+    """Collect and design one shard (runs in a worker process; plain data in and out)."""
+    plant, dictionary = _compiled(task["plant"], task["dictionary"])
+    t0 = time.perf_counter()
+    ds = collect_trajectories(
+        plant,
+        task["data"],
+        task["index"],
+        task["D"],
+        task["D_norm"],
+        seed=task["seed"],
+        round_=task["round"],
+    )
+    t_data = time.perf_counter() - t0
+    block = design_dataset(
+        ds,
+        dictionary,
+        task["kappa"],
+        task["mu"],
+        task["design"],
+        round_=task["round"],
+        t_data=t_data,
+    )
+    block.scalars["held_bytes"] = np.full(len(block), (ds.nbytes() + block.nbytes()) / len(block))
+    return block
+
+
+# ---------------------------------------------------------------- driver side
+def design_network(
+    network: Network,
+    settings: RunSettings,
+    *,
+    kappa: np.ndarray | None = None,
+    mu: np.ndarray | None = None,
+    log_fn: Callable[[str], None] | None = None,
+) -> tuple[DesignBlock, NetworkCertificate, list, dict]:
+    """Algorithm 1 over a one-class network (or a class view), in parallel shards.
+
+    Parameters
+    ----------
+    network : Network
+        One class (:meth:`Network.class_view` of a network of several).
+    settings : RunSettings
+        The class's settings (data, design, parallel, seed).
+    kappa, mu : ndarray, shape (S,), optional
+        Per-subsystem ``kappa_i``, ``mu_i`` (default: the config's scalars for all).
+    log_fn : callable, optional
+        Receives one line per Algorithm-1 round.
+
+    Returns
+    -------
+    block, certificate, reports, extra
+        ``extra`` holds ``compose_s`` and ``lost_shards``.
+    """
+    N = network.n_subsystems
+    n, m, z = network.n_states, network.plant.n_inputs, network.dictionary.n_features
+    kappa = np.full(N, settings.kappa) if kappa is None else np.asarray(kappa, float)
+    mu = np.full(N, settings.mu) if mu is None else np.asarray(mu, float)
+    for name, v in (("kappa", kappa), ("mu", mu)):
+        if v.shape != (N,) or not np.all(v > 0):
+            raise ValueError(f"{name} must be {N} positive numbers (design.{name} > 0)")
+    plant_d = network.plant.to_dict()
+    dict_d = network.dictionary.to_spec()
+    lost: list[dict] = []
+
+    def collect_and_design(idx: np.ndarray, rnd: int, T: int) -> DesignBlock:
+        data_s = dataclasses.replace(settings.data, T=T)
+        shards = plan_shards(idx, settings.parallel.n_jobs, settings.parallel.shard_size)
+        tasks = []
+        for sh in shards:
+            D, Dn = network.coupling_for(sh)
+            tasks.append(
+                {
+                    "plant": plant_d,
+                    "dictionary": dict_d,
+                    "index": sh,
+                    "D": D,
+                    "D_norm": Dn,
+                    "kappa": kappa[sh],
+                    "mu": mu[sh],
+                    "seed": settings.seed,
+                    "round": rnd,
+                    "data": data_s,
+                    "design": settings.design,
+                }
+            )
+        results, failures = execute(
+            design_shard_task, tasks, settings.parallel, desc=f"design round {rnd}"
+        )
+        blocks = []
+        for k, res in enumerate(results):
+            if res is not None:
+                blocks.append(res)
+                continue
+            b = DesignBlock.empty(shards[k], n, m, z)
+            b.status[:] = int(Status.WORKER_LOST)
+            fail = next(f for f in failures if f.shard == k)
+            msg = f"shard {k} (subsystems {shards[k][0]}..{shards[k][-1]}) lost: {fail.error}"
+            b.messages = [msg] * len(b)
+            b.round[:] = rnd
+            b.T[:] = T
+            b.scalars["held_bytes"] = np.zeros(len(b))
+            lost.append(
+                {
+                    "round": rnd,
+                    "shard": k,
+                    "first": int(shards[k][0]),
+                    "last": int(shards[k][-1]),
+                    "error": fail.error,
+                }
+            )
+            blocks.append(b)
+        return DesignBlock.concat(blocks)
+
+    t_compose = [0.0]
+
+    def compose(block: DesignBlock) -> NetworkCertificate:
+        t0 = time.perf_counter()
+        sc = block.scalars
+        cert = check_small_gain(
+            network.interconnection, sc["kappa"], sc["rho"], sc["alpha1"], sc["alpha2"], block.ok
+        )
+        t_compose[0] += time.perf_counter() - t0
+        return cert
+
+    block, cert, reports = run_algorithm1(
+        N, collect_and_design, compose, settings.data.T, settings.design, log=log_fn
+    )
+    return block, cert, reports, {"compose_s": t_compose[0], "lost_shards": lost}
+
+
+def design_classes(
+    network: Network,
+    settings: RunSettings,
+    *,
+    tune_samples: int | None = None,
+    log_fn: Callable[[str], None] | None = None,
+) -> NetworkDesign:
+    """Algorithm 1 per class (:func:`design_network`), then Theorem 3 over all ``N``.
+
+    Parameters
+    ----------
+    network : Network
+    settings : RunSettings
+        The run's settings; a class with its own ``settings`` uses those.
+    tune_samples : int, optional
+        ``design.tune_kappa``: choose every ``kappa_i`` from ``tune_samples`` subsystems'
+        ``alpha1(kappa)`` curve first (:func:`tune_kappa`; one class only).
+    log_fn : callable, optional
+        Receives one line per class and per Algorithm-1 round.
+    """
+    if tune_samples is not None and network.n_classes > 1:
+        raise ValueError("design.tune_kappa is not supported with classes (tune per class)")
+    t0 = time.perf_counter()
+    blocks, reports, lost = [], [], []
+    stage: dict[str, float] = {}
+    compose_s = 0.0
+    tuning = None
+    for k, c in enumerate(network.classes):
+        view = network.class_view(k)
+        s = c.settings or settings
+        if network.n_classes > 1 and log_fn:
+            log_fn(f"class {c.name}: {c.n_subsystems} subsystem(s), n={c.n_states}, m={c.n_inputs}")
+        kappa = None
+        if tune_samples is not None:
+            kappa, tuning = tune_kappa(view, s, n_samples=tune_samples)
+            if log_fn:
+                log_fn(f"tuned kappa_i in [{kappa.min():.4g}, {kappa.max():.4g}]")
+        block, _, rep, extra = design_network(view, s, kappa=kappa, log_fn=log_fn)
+        blocks.append(block)
+        reports.append(rep)
+        lost += [{"class": c.name, **x} for x in extra["lost_shards"]]
+        compose_s += extra["compose_s"]
+        for key, v in block.timings.items():
+            stage[key] = stage.get(key, 0.0) + float(v.sum())
+    design = NetworkDesign(network, blocks, None, reports, lost, stage, 0.0, tuning)  # type: ignore[arg-type]
+    t1 = time.perf_counter()
+    g = design.global_scalar
+    design.certificate = check_small_gain(
+        network.interconnection, g("kappa"), g("rho"), g("alpha1"), g("alpha2"), design.ok()
+    )
+    stage["compose"] = compose_s + time.perf_counter() - t1
+    design.wall_s = time.perf_counter() - t0
+    return design
+
+
+def tune_kappa(network: Network, settings: RunSettings, *, n_samples: int = 8):
+    """Per-subsystem ``kappa_i`` maximising the small-gain margin (see ``design.tuning``).
+
+    ``alpha1(kappa)`` is sampled from the SDPs of ``n_samples`` subsystems' data (collected
+    with a separate seed stream, round -1), then every ``kappa_j`` is chosen from its inflow.
+    """
+    from ddism_lab.design.tuning import alpha1_curve, choose_kappa
+
+    N = network.n_subsystems
+    idx = np.unique(np.linspace(0, N - 1, min(n_samples, N)).astype(np.int64))
+    D, Dn = network.coupling_for(idx)
+    plant = Plant(network.plant)
+    ds = collect_trajectories(plant, settings.data, idx, D, Dn, seed=settings.seed, round_=10**6)
+    curve = alpha1_curve(ds, network.dictionary, settings.design.iss, mu=settings.mu)
+    rho = network.D_norm() ** 2 / settings.mu
+    inflow = network.interconnection.out_sum(rho)
+    kappa = choose_kappa(curve, inflow, mu=1.0)
+    return kappa, {
+        "curve": curve.to_dict(),
+        "kappa_min": float(kappa.min()),
+        "kappa_max": float(kappa.max()),
+    }
