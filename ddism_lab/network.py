@@ -40,7 +40,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -48,9 +48,6 @@ import scipy.sparse as sp
 from ddism_lab.dictionary import Dictionary
 from ddism_lab.plant import Plant, PlantSpec
 from ddism_lab.topology import Interconnection, TopologyError, build_topology
-
-if TYPE_CHECKING:  # pragma: no cover
-    from ddism_lab.config import RunSettings
 
 __all__ = ["SubsystemClass", "Network", "build_network"]
 
@@ -69,15 +66,16 @@ class SubsystemClass:
     members : ndarray of int
         Sorted global indices of the class's subsystems.
     settings : RunSettings or None
-        The validated settings of the class (the run's merged with the class's overrides);
-        ``None``: the run's own.
+        The validated settings of the class (the run's merged with the class's overrides,
+        :func:`ddism_lab.network_config.network_from_config`); ``None``: the run's own. Typed
+        loosely here so that the network model does not depend on the config module.
     """
 
     name: str
     plant: PlantSpec
     dictionary: Dictionary
     members: np.ndarray
-    settings: RunSettings | None = None
+    settings: Any = None
 
     def __post_init__(self) -> None:
         self.members = np.asarray(self.members, dtype=np.int64)
