@@ -135,9 +135,12 @@ def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
     design, memory = _design(network, settings, plain, log_fn)
     metrics = design_metrics(design, settings, memory=memory)
     table = network_table(design)
-    _write_design(out, table, metrics)
-    metrics["sim"] = _simulate_and_record(design, settings, table, out, plain, log_fn=log_fn)
-    _finish(out, metrics)
+    _write_design(out, table, metrics)  # design.parquet, metrics.json (simulation pending)
+    metrics["sim"], draw = _simulate_and_record(design, settings, table, out, plain, log_fn=log_fn)
+    _write_metrics(out, metrics)  # the simulation's results (figures pending)
+    if draw is not None:
+        metrics["sim"]["figures"] = draw()
+    _finish(out, metrics)  # metrics.json with the figures, COMPLETE
     return RunResult(metrics, design, out, lines)
 
 
@@ -177,6 +180,11 @@ def _write_design(out: Path | None, table: Any, metrics: dict) -> None:
     write_json_atomic(out / "metrics.json", metrics)
 
 
+def _write_metrics(out: Path | None, metrics: dict) -> None:
+    if out is not None:
+        write_json_atomic(out / "metrics.json", metrics)
+
+
 def _finish(out: Path | None, metrics: dict) -> None:
     if out is None:
         return
@@ -188,7 +196,8 @@ def _simulate_and_record(design, settings, table, out, plain, *, log_fn):
     """Closed-loop scenarios (when ``sim.enabled``) streamed to the configured recorders.
 
     Recorders are always closed, also on error; with ``out_dir`` unset nothing is recorded.
-    Returns the ``metrics["sim"]`` entry.
+    Returns the ``metrics["sim"]`` entry and the figure stage (a callable returning the
+    written paths, or None), which runs after the scenarios' results are on disk.
     """
     from ddism_lab.recorders import FanOut, make_recorder
 
@@ -196,7 +205,7 @@ def _simulate_and_record(design, settings, table, out, plain, *, log_fn):
     sim_on = bool(settings.sim.get("enabled", False))
     logger_kind = str(settings.logger.get("kind", "none"))
     if not sim_on and (out is None or logger_kind == "none"):
-        return None
+        return None, None
     rec = (
         make_recorder(
             settings.logger,
@@ -211,31 +220,54 @@ def _simulate_and_record(design, settings, table, out, plain, *, log_fn):
     with rec:
         rec.log_design(table, network_summary(network, cert))
         if not sim_on:
-            return None
+            return None, None
         if not cert.certified:
             log_fn("simulation skipped: the network is not certified")
-            return {"skipped": "the network is not certified; nothing to simulate"}
+            return {"skipped": "the network is not certified; nothing to simulate"}, None
         t0 = time.perf_counter()
         if network.n_classes == 1:
-            from ddism_lab.simulate import simulate_from_config
-
-            result = simulate_from_config(
-                network, design.block, cert, settings.sim, seed=settings.seed, out_dir=out,
-                callbacks=[rec],
-            )  # fmt: skip
+            result, draw = _simulate_one_class(design, settings, out, rec)
         else:
-            result = _simulate_classes_from_config(design, settings, out)
+            result, draw = _simulate_classes(design, settings, out)
         result["wall_s"] = time.perf_counter() - t0
-        for name, sm in result.get("scenarios", {}).items():
-            log_fn(
-                f"sim {name}: final |x|_inf={sm.get('final_norm_inf', float('nan')):.3g} "
-                f"max|sigma|={sm.get('max_abs_sigma', float('nan')):.3g} "
-                f"clf_bound_ok={sm.get('clf_bound_ok')}"
-            )
-        return result
+    for name, sm in result.get("scenarios", {}).items():
+        log_fn(
+            f"sim {name}: final |x|_inf={sm.get('final_norm_inf', float('nan')):.3g} "
+            f"max|sigma|={sm.get('max_abs_sigma', float('nan')):.3g} "
+            f"clf_bound_ok={sm.get('clf_bound_ok')}"
+        )
+    return result, draw
 
 
-def _simulate_classes_from_config(design: NetworkDesign, settings: RunSettings, out) -> dict:
+def _simulate_one_class(design: NetworkDesign, settings: RunSettings, out, rec):
+    """The fused kernel's scenarios; the figures are drawn from the streamed chunks."""
+    from ddism_lab.figures import ChunkCollector, make_figures
+    from ddism_lab.simulate import SimSettings, simulate_from_config
+
+    sim = SimSettings.from_config(settings.sim)
+    collector = ChunkCollector() if (out is not None and sim.figures) else None
+    sinks = [rec] if collector is None else [rec, collector]
+    network, cert = design.network, design.certificate
+    result = simulate_from_config(
+        network, design.block, cert, settings.sim, seed=settings.seed, callbacks=sinks
+    )
+    if collector is None:
+        return result, None
+
+    def draw() -> list[str]:
+        paths = make_figures(
+            collector,
+            Path(out) / "figures",
+            metrics=result["scenarios"],
+            network_name=network.interconnection.name,
+            formats=sim.figure_formats,
+        )
+        return [str(p) for p in paths]
+
+    return result, draw
+
+
+def _simulate_classes(design: NetworkDesign, settings: RunSettings, out):
     """The ``sim.scenarios`` of a network of several classes (numpy reference integrator)."""
     from ddism_lab.figures import class_figures
     from ddism_lab.simulate import SimSettings
@@ -254,11 +286,11 @@ def _simulate_classes_from_config(design: NetworkDesign, settings: RunSettings, 
             converge_tol=float(sim.converge_tol),
             clf_floor_factor=float(sim.clf_floor_factor),
         )
-    figures: list[str] = []
-    if out is not None and sim.figures:
-        names = [c.name for c in design.network.classes]
-        figures = class_figures(scenarios, names, out, tuple(sim.figure_formats))
-    return {"enabled": True, "settings": sim.to_dict(), "scenarios": scenarios, "figures": figures}
+    result = {"enabled": True, "settings": sim.to_dict(), "scenarios": scenarios, "figures": []}
+    if out is None or not sim.figures:
+        return result, None
+    names = [c.name for c in design.network.classes]
+    return result, lambda: class_figures(scenarios, names, out, tuple(sim.figure_formats))
 
 
 def failure_reason(result: RunResult) -> str | None:
