@@ -98,7 +98,7 @@ def test_killed_worker_keeps_finished_shards():
 
 def test_lost_shard_reported_per_subsystem(monkeypatch):
     """The pipeline turns a lost shard into a WORKER_LOST status naming the shard."""
-    import ddism_lab.pipeline as pl
+    import ddism_lab.network_design as pl
 
     real = pl.execute
 
