@@ -32,7 +32,7 @@ Examples
 >>> from ddism_lab.topology import ring
 >>> net = Network(paper_plant_spec(), Dictionary.paper_extended(), ring(4, 0.01), np.eye(2))
 >>> [c.name for c in net.classes], net.n_states, net.D_norm().round(4).tolist()
-(['plant'], 2, [0.01, 0.01, 0.01, 0.01])
+(['paper_nonlinear'], 2, [0.01, 0.01, 0.01, 0.01])
 """
 
 from __future__ import annotations
