@@ -130,3 +130,38 @@ def test_complete_run_lists_its_figures(tmp_path):
     assert (tmp_path / "COMPLETE").exists() and m == json.loads(json.dumps(m))
     assert m["sim"]["figures"] and all(Path(p).exists() for p in m["sim"]["figures"])
     assert res.metrics["sim"]["figures"] == m["sim"]["figures"]
+
+
+def test_every_per_subsystem_field_of_the_design_block_is_reported():
+    """A field the designer adds (array or scalar) reaches design.parquet and the extremes."""
+    import dataclasses
+
+    import numpy as np
+
+    from ddism_lab.artefacts import design_table, extremes
+    from ddism_lab.design.algorithm import DesignBlock
+    from ddism_lab.pipeline import run as run_pipeline
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from conftest import compose
+
+    res = run_pipeline(compose(["experiment=smoke", "sim.enabled=false", "logger=none"]))
+    b = res.block
+
+    @dataclasses.dataclass
+    class Wider(DesignBlock):
+        fastest_mode: np.ndarray | None = None
+        K_lin: np.ndarray | None = None
+
+    w = Wider(**{f.name: getattr(b, f.name) for f in dataclasses.fields(b)})
+    w.fastest_mode = -np.arange(1.0, len(b) + 1)
+    w.K_lin = b.K[:, :, :2]
+    w.scalars = {**b.scalars, "max_abs_K": np.abs(b.K).max(axis=(1, 2))}
+    t = design_table(w, res.certificate).to_pydict()
+    assert t["fastest_mode"] == w.fastest_mode.tolist()
+    assert np.asarray(t["K_lin"]).shape == (8, 1, 2) and "F" in t and "ism_margin" in t
+    ext = extremes([w])
+    assert ext["fastest_mode"] == {"min": -8.0, "max": -1.0}
+    assert ext["max_abs_K"]["max"] == float(np.abs(b.K).max())
+    # and the run's own metrics carry the extremes per class and for the network
+    assert res.metrics["extremes"]["Theta"] == res.metrics["classes"][0]["extremes"]["Theta"]
