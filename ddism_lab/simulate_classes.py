@@ -12,10 +12,33 @@ import time
 
 import numpy as np
 
+from ddism_lab.expressions import Expression, compile_expressions
 from ddism_lab.network_design import NetworkDesign
-from ddism_lab.plant import Plant
 
 __all__ = ["simulate_classes"]
+
+
+def _batch(exprs: tuple[Expression, ...], variables: tuple[str, ...]):
+    """``(X (S, n), t) -> (S, len(exprs))`` from the expressions' validated numpy source.
+
+    One generated function evaluates every column (the expressions' argument checks cost
+    more than the arithmetic for a few dozen subsystems per step).
+    """
+    body = ", ".join(e.to_source("np") for e in exprs)
+    src = f"def _f({', '.join(variables)}):\n    return ({body},)\n"
+    ns: dict = {"np": np}
+    exec(compile(src, "<simulate_classes>", "exec"), ns)  # noqa: S102 - validated trees only
+    fn = ns["_f"]
+    n = sum(v.startswith("x") for v in variables)
+
+    def evaluate(X: np.ndarray, t: float = 0.0) -> np.ndarray:
+        args = [X[:, k] for k in range(n)] + ([t] if len(variables) > n else [])
+        out = np.empty((X.shape[0], len(exprs)))
+        for j, col in enumerate(fn(*args)):
+            out[:, j] = col
+        return out
+
+    return evaluate
 
 
 def simulate_classes(
@@ -46,7 +69,9 @@ def simulate_classes(
         + floor`` with the floor of :func:`ddism_lab.simulate.clf_floor` summed over the
         classes), ``max_abs_sigma_after_first_step`` and ``sigma_band`` (max over subsystems of
         ``dt |C_i B_i| (Theta_i + Gamma_i)``), ``band_ok``, ``converged``, per-class final norms,
-        ``wall_s`` and a decimated trace (``t``, ``V``, ``max_abs_x`` per class).
+        ``wall_s``, a decimated trace (``t``, ``V``, ``max_abs_x`` per class) and ``status``
+        (``ok``, ``band_exceeded`` or ``diverged``) with its ``message``, as the fused
+        kernel's scenarios report them.
     """
     from ddism_lab.simulate import clf_floor, draw_initial_states, sigma_band
 
@@ -68,13 +93,17 @@ def simulate_classes(
         # draw per global index (class-independent streams need the class's own n)
         x = x[c.members]
         C = b.C[order]
-        plant = Plant(c.plant)
+        xs = tuple(f"x{a + 1}" for a in range(c.n_states))
+        nonlinear = _batch(c.dictionary.expressions, xs)
         st.append(
             {
-                "f": plant.f,
-                "gamma": plant.gamma,
-                "Z": c.dictionary.transform,
-                "B": plant.B,
+                "f": _batch(tuple(compile_expressions(c.plant.f, xs, key="plant.f")), xs),
+                "gamma": _batch(
+                    tuple(compile_expressions(c.plant.gamma, (*xs, "t"), key="plant.gamma")),
+                    (*xs, "t"),
+                ),
+                "M": nonlinear,
+                "B": np.asarray(c.plant.B, float),
                 "K": b.K[order],
                 "F": b.F[order],
                 "C": C,
@@ -111,7 +140,7 @@ def simulate_classes(
             x = s["x"]
             w = Wall[off[k] : off[k + 1]].reshape(s["S"], s["n"])
             with np.errstate(all="ignore"):
-                Z = s["Z"](x)
+                Z = np.concatenate([x, s["M"](x)], axis=1)
                 u = np.einsum("smz,sz->sm", s["K"], Z)
                 if ism:
                     sig = np.einsum("smn,sn->sm", s["C"], x) + s["zeta"]
@@ -156,8 +185,20 @@ def simulate_classes(
         "wall_s": time.perf_counter() - t_start,
         "trace": {"t": trace_t, "V": trace_V, "max_abs_x": trace_x},
     }
+    status, message = "ok", ""
     if ism:
+        out["max_abs_sigma"] = max_sig
         out["max_abs_sigma_after_first_step"] = max_sig
         out["sigma_band"] = band
         out["band_ok"] = bool(max_sig <= 1.01 * band)
+        if not out["band_ok"]:
+            status = "band_exceeded"
+            message = (
+                f"max |sigma| = {max_sig:.4g} after the first step exceeds the quasi-sliding "
+                f"band {band:.4g}"
+            )
+    if diverged:
+        status = "diverged"
+        message = "the state became NaN/inf or exceeded 1e100; try a smaller sim.dt or x0_box"
+    out["status"], out["message"] = status, message
     return out

@@ -158,3 +158,18 @@ def test_bad_coupling_pattern_shape():
     cfg["coupling_patterns"]["paper<-motor"] = [[1.0]]
     with pytest.raises(ConfigError, match="receiver<-sender"):
         network_from_config(cfg)
+
+
+def test_run_simulates_the_classes_through_the_one_pipeline(tmp_path):
+    res = run(compose(["experiment=mixed_ring", "parallel.progress=false", "logger=none",
+                       "sim.figure_formats=[png]",
+                       "sim.scenarios=[{name: ism, controller: ism, x0_box: 1.0, horizon: 0.2}]"]),
+              out_dir=tmp_path)  # fmt: skip
+    sc = res.metrics["sim"]["scenarios"]["ism"]
+    assert sc["status"] == "ok" and sc["band_ok"] and sc["clf_bound_ok"]
+    assert set(sc["final_norm_inf_per_class"]) == {"paper", "two_input3"}
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert [p.rsplit("/", 1)[-1] for p in m["sim"]["figures"]] == ["classes_ism.png"]
+    with pytest.raises(AttributeError, match="network.plant is defined for one class"):
+        res.network.plant  # noqa: B018 - the property raises
+    assert len(res.blocks) == 2 and res.network.class_view(1).n_subsystems == 20
