@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -127,28 +128,67 @@ def _write_all(
     return tmp / "run.rrd", tmp / "run.mcap"
 
 
-@pytest.fixture(scope="module", params=["json", "cdr", "json-process"])
+@pytest.fixture(scope="module", params=["json", "cdr", "json-process", "cdr-mcapwriter"])
 def written(request, tmp_path_factory):
-    """Both files of one run: in-process (JSON or CDR MCAP), or through the recorder process."""
+    """Both files of one run: in-process (JSON or CDR MCAP), through the recorder process, or
+    with the pure-Python ``mcap`` writer instead of foxglove-sdk's."""
     tmp = tmp_path_factory.mktemp(f"rec_{request.param}")
     chunks = _stream()
-    encoding, _, process = request.param.partition("-")
-    rrd, mcap_path = _write_all(tmp, chunks, process=bool(process), encoding=encoding)
+    encoding, _, variant = request.param.partition("-")
+    opts = {"writer": "mcap"} if variant == "mcapwriter" else {}
+    rrd, mcap_path = _write_all(
+        tmp, chunks, process=variant == "process", encoding=encoding, **opts
+    )
     return chunks, rrd, mcap_path
 
 
 # ---------------------------------------------------------------------------- MCAP
 
 
+_ROS2_FIELD = re.compile(r"^(?!.*__)(?!.*_$)[a-z][a-z0-9_]*$")  # ROS 2 interface rules
+_VALIDATORS: dict[bytes, object] = {}
+_ROS2 = {}
+
+
+def _validate_json(schema_data: bytes, doc: dict) -> None:
+    """``doc`` against its channel's JSON schema (jsonschema, draft 2020-12).
+
+    The schemas give one type per field (Foxglove's parser takes no type lists); the project's
+    documented convention is that ``null`` stands for a non-finite number, so a null is accepted
+    exactly where the schema says ``number`` and everything else is validated as is.
+    """
+    import jsonschema
+
+    v = _VALIDATORS.get(schema_data)
+    if v is None:
+        schema = json.loads(schema_data)
+        jsonschema.Draft202012Validator.check_schema(schema)
+        v = _VALIDATORS[schema_data] = jsonschema.Draft202012Validator(schema)
+    props = v.schema["properties"]
+    assert set(doc) <= set(props), set(doc) - set(props)
+    for k, val in doc.items():
+        if val is None:
+            assert props[k]["type"] == "number", (k, props[k])
+    v.validate({k: val for k, val in doc.items() if val is not None})
+
+
 def _decode(schema, channel, data: bytes) -> dict:
-    """Decode with the file's own schema: JSON, or CDR of the ros2msg float64 fields."""
+    """Decode with the file's own schema: JSON (validated against it), or CDR through
+    ``mcap-ros2-support`` (which enforces the ROS 2 field-name rules)."""
+    from mcap_ros2.decoder import DecoderFactory
+
     if channel.message_encoding == "json":
         assert schema.encoding == "jsonschema"
-        return json.loads(data)
+        doc = json.loads(data)
+        _validate_json(schema.data, doc)
+        return doc
     assert channel.message_encoding == "cdr" and schema.encoding == "ros2msg"
-    names = [line.split()[1] for line in schema.data.decode().splitlines() if line.strip()]
-    assert data[:4] == bytes([0, 1, 0, 0]) and len(data) == 4 + 8 * len(names)
-    return dict(zip(names, np.frombuffer(data, "<f8", offset=4).tolist(), strict=True))
+    lines = schema.data.decode().splitlines()
+    assert all(_ROS2_FIELD.match(line.split()[1]) for line in lines), lines
+    factory = _ROS2.setdefault("factory", DecoderFactory())
+    msg = factory.decoder_for("cdr", schema)(data)
+    names = json.loads(channel.metadata["ddism_lab.fields"])  # the recorder's own names
+    return dict(zip(names, (getattr(msg, k) for k in msg.__slots__), strict=True))
 
 
 def _mcap_by_topic(path: Path) -> dict[str, list[dict]]:
@@ -406,6 +446,8 @@ def test_truncated_rrd_reads_complete_frames(written, tmp_path):
     broken = tmp_path / "cut.rrd"
     broken.write_bytes(data[: int(len(data) * 0.6)])
     got = read_rrd(broken)
+    assert full.complete and full.error is None
+    assert not got.complete and "cut short" in got.error
     assert got and len(got) <= len(full)
     assert sum(map(len, got.values())) < sum(map(len, full.values()))
     for ent, f in got.items():
@@ -413,6 +455,88 @@ def test_truncated_rrd_reads_complete_frames(written, tmp_path):
         assert len(f) <= len(ref)
         if "Scalars:scalars" in f.columns:  # a prefix of the complete recording
             assert np.array_equal(rrd_scalars(f), rrd_scalars(ref)[: len(f)], equal_nan=True)
+
+
+def _bad_files(tmp: Path, good: Path) -> dict[str, Path]:
+    """Empty, 3-byte, 12-byte, header-only, cut and random files beside a good one."""
+    data = good.read_bytes()
+    rng = np.random.default_rng(7)
+    files = {
+        "empty": b"",
+        "3 bytes": data[:3],
+        "12 bytes": data[:12],
+        "12 zero bytes": bytes(12),
+        "header only": data[:40],
+        "cut in the middle": data[: len(data) // 2],
+        "last byte missing": data[:-1],
+        "random": rng.bytes(4096),
+        "magic then random": data[:8] + rng.bytes(4096),
+    }
+    out = {}
+    for name, blob in files.items():
+        p = tmp / f"{name.replace(' ', '_')}{good.suffix}"
+        p.write_bytes(blob)
+        out[name] = p
+    return out
+
+
+def test_mcap_readers_never_crash_on_bad_files(written, tmp_path):
+    _, _, path = written
+    full = read_mcap(path)
+    for name, p in _bad_files(tmp_path, path).items():
+        assert not mcap_is_complete(p), name
+        log = read_mcap(p)
+        assert not log.complete and log.error, name
+        assert log.messages == full.messages[: len(log.messages)], name
+        if name in ("empty", "3 bytes", "12 bytes", "12 zero bytes", "random"):
+            assert log.messages == [] and log.metadata == {}, name
+        with pytest.raises(ValueError, match="incomplete"):
+            read_mcap(p, recover=False)
+    assert "empty" in read_mcap(tmp_path / "empty.mcap").error
+    assert "not an MCAP file" in read_mcap(tmp_path / "random.mcap").error
+
+
+def test_read_rrd_never_crashes_on_bad_files(written, tmp_path):
+    _, path, _ = written
+    full = read_rrd(path)
+    for name, p in _bad_files(tmp_path, path).items():
+        got = read_rrd(p)
+        assert not got.complete and got.error, name
+        for ent, f in got.items():
+            assert len(f) <= len(full[ent]), (name, ent)
+        if name in ("empty", "3 bytes", "12 bytes", "12 zero bytes", "random", "header only"):
+            assert got == {}, name
+        with pytest.raises(ValueError):
+            read_rrd(p, recover=False) if name != "last byte missing" else read_rrd(
+                tmp_path / "random.rrd", recover=False
+            )
+    assert read_rrd(tmp_path / "empty.rrd").error == "empty file"
+
+
+def test_mcap_metadata_is_strict_json(tmp_path):
+    """Non-finite numbers are null in the config metadata and every JSON message."""
+    table, summary = _design()
+    summary = {**summary, "kappa": float("nan"), "alpha2": float("inf")}
+    rec = McapRecorder(
+        tmp_path / "run.mcap",
+        threaded=False,
+        config={"sim": {"divergence_threshold": float("inf")}, "x": [float("nan"), 1.0]},
+    )
+    rec.log_design(table, summary)
+    rec.close()
+    log = read_mcap(tmp_path / "run.mcap", decode=False)
+    net_meta = log.metadata["network"]
+    texts = [m.data for m in log.messages] + [log.metadata["ddism_lab"]["config"].encode()]
+    texts += [net_meta[k].encode() for k, v in summary.items() if k in net_meta and v != "ring"]
+    for text in texts:
+        bad: list[str] = []
+        json.loads(text, parse_constant=bad.append)
+        assert not bad, (bad, text)
+    cfg = json.loads(log.metadata["ddism_lab"]["config"])
+    assert cfg == {"sim": {"divergence_threshold": None}, "x": [None, 1.0]}
+    net = json.loads(next(m.data for m in log.messages if m.topic == "/design/network"))
+    assert net["kappa"] is None and net["alpha2"] is None
+    assert log.metadata["network"]["kappa"] == "null"
 
 
 # ---------------------------------------------------------------------------- both

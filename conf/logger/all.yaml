@@ -17,6 +17,7 @@ rerun:
 mcap:
   path: null
   encoding: json
+  writer: foxglove
   chunk_size: 1048576
   chunk_seconds: 1.0
   compression: zstd

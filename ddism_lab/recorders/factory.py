@@ -75,6 +75,7 @@ MCAP_OPTIONS: dict[str, Any] = {
     "chunk_size": 1 << 20,  # uncompressed bytes per MCAP chunk (at most)
     "chunk_seconds": 1.0,  # and at most one simulated second per chunk (crash loss bound)
     "encoding": "json",  # json (JSON schema) | cdr (ros2msg float64 fields; ~5x cheaper)
+    "writer": "foxglove",  # foxglove (foxglove-sdk, Rust) | mcap (the pure-Python mcap Writer)
     "compression": "zstd",  # zstd | lz4 | none
     "compression_level": 1,  # zstd level (1: fastest of the good ratios for JSON)
     "threaded": True,  # encode + compress + write in a background thread
@@ -255,6 +256,7 @@ def _build(spec: dict, out: Path, run_id: str, config: Any, version: str) -> lis
                     chunk_size=int(mc_opts["chunk_size"]),
                     chunk_seconds=float(mc_opts["chunk_seconds"]),
                     encoding=str(mc_opts["encoding"]),
+                    writer=str(mc_opts["writer"]),
                     compression=str(mc_opts["compression"]),
                     compression_level=int(mc_opts["compression_level"]),
                     threaded=bool(mc_opts["threaded"]),

@@ -3,10 +3,14 @@
 * :func:`read_mcap`: a complete ``run.mcap`` through :func:`mcap.reader.make_reader` (the summary
   and chunk indexes), a truncated one (no footer, e.g. the process was killed) through
   :class:`mcap.reader.NonSeekingReader` which yields every complete chunk (CRC-checked) and stops
-  at the first incomplete record.
+  at the first incomplete record. ROS 2 CDR messages are decoded by ``mcap-ros2-support``.
 * :func:`read_rrd`: a ``run.rrd`` through :class:`rerun.chunk.RrdReader` ``.stream()``, one
   pandas frame per entity; a crash-truncated file (whose last frame is cut, which makes
   ``RrdReader`` fail on the whole file) is read up to its last complete frame.
+
+Neither reader raises on an empty, header-only, cut or garbage file (unless ``recover=False``):
+the result is empty or partial and marked incomplete (``.complete`` False, ``.error`` the
+reason).
 """
 
 from __future__ import annotations
@@ -19,12 +23,15 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ddism_lab.recorders.mcap_encoding import FIELDS_KEY
+
 __all__ = [
     "McapMessage",
     "McapLog",
     "read_mcap",
     "mcap_is_complete",
     "read_rrd",
+    "RrdFrames",
     "rrd_scalars",
     "rrd_complete_prefix",
 ]
@@ -83,7 +90,11 @@ class McapLog:
 
 
 def mcap_is_complete(path: str | Path) -> bool:
-    """Whether the file ends with the MCAP magic and a readable summary (closed properly)."""
+    """Whether the file ends with the MCAP magic and a readable summary (closed properly).
+
+    Never raises for a file that exists: empty, header-only, cut or garbage files are
+    incomplete (``False``).
+    """
     from mcap.reader import make_reader
 
     p = Path(path)
@@ -100,41 +111,37 @@ def mcap_is_complete(path: str | Path) -> bool:
             return False
 
 
-def _float64_fields(schema: Any) -> list[str] | None:
-    """Field names of a ros2msg schema made only of ``float64`` fields (else None)."""
-    if schema is None or schema.encoding != "ros2msg":
-        return None
-    names = []
-    for line in schema.data.decode().splitlines():
-        line = line.split("#", 1)[0].strip()
-        if not line:
-            continue
-        parts = line.split()
-        if len(parts) != 2 or parts[0] != "float64":
-            return None
-        names.append(parts[1])
-    return names
+def _slots_dict(obj: Any) -> dict[str, Any]:
+    """A decoded ``mcap-ros2-support`` message (a ``__slots__`` class) as a dict."""
+    return {
+        k: _slots_dict(v) if hasattr(v, "__slots__") else v
+        for k, v in ((k, getattr(obj, k)) for k in obj.__slots__)
+    }
 
 
-def _decoder(schema: Any, channel: Any, decode: bool, cache: dict) -> Any:
-    """A function bytes -> dict for the channel's encoding (JSON, or CDR of float64 fields)."""
+def _decoder(schema: Any, channel: Any, decode: bool, factory: Any) -> Any:
+    """A function bytes -> dict for the channel's encoding (JSON, or ROS 2 CDR).
+
+    CDR is decoded by ``mcap-ros2-support`` with the file's ``ros2msg`` schema; the field names
+    are mapped back to the recorder's (``v`` -> ``V``) through the channel metadata
+    ``ddism_lab.fields`` when present. Other encodings stay raw bytes.
+    """
     if not decode:
         return lambda data: data
     if channel.message_encoding == "json":
         return json.loads
-    if channel.message_encoding == "cdr":
-        key = id(schema)
-        if key not in cache:
-            cache[key] = _float64_fields(schema)
-        names = cache[key]
-        if names is not None:
-            return lambda data: dict(
-                zip(
-                    names,
-                    np.frombuffer(data, "<f8", count=len(names), offset=4).tolist(),
-                    strict=True,
-                )
-            )
+    if channel.message_encoding == "cdr" and schema is not None:
+        dec = factory.decoder_for("cdr", schema)
+        if dec is not None:
+            original = channel.metadata.get(FIELDS_KEY)
+            if original:
+                names = json.loads(original)
+
+                def decode_cdr(data: bytes) -> dict[str, Any]:
+                    return dict(zip(names, _slots_dict(dec(data)).values(), strict=True))
+
+                return decode_cdr
+            return lambda data: _slots_dict(dec(data))
     return lambda data: data
 
 
@@ -148,12 +155,14 @@ def _guarded(it: Iterator, log: McapLog) -> Iterator:
 
 
 def _collect(it: Iterator, log: McapLog, decode: bool) -> None:
-    cache: dict = {}
+    from mcap_ros2.decoder import DecoderFactory
+
+    factory = DecoderFactory()
     decoders: dict[int, Any] = {}
     for schema, channel, msg in it:
         dec = decoders.get(channel.id)
         if dec is None:
-            dec = decoders[channel.id] = _decoder(schema, channel, decode, cache)
+            dec = decoders[channel.id] = _decoder(schema, channel, decode, factory)
         log.messages.append(
             McapMessage(channel.topic, msg.log_time, msg.publish_time, msg.sequence, dec(msg.data))
         )
@@ -169,9 +178,12 @@ def read_mcap(path: str | Path, *, recover: bool = True, decode: bool = True) ->
     recover : bool
         For a file without summary/footer (a crash), read it linearly and return what is complete
         (every complete chunk). With ``False`` such a file raises :class:`ValueError`.
+        Empty, header-only, cut and garbage files never raise: they give an empty (or partial)
+        log with ``complete=False`` and the reason in ``error``.
     decode : bool
-        Decode messages into dicts: JSON, and CDR with a ros2msg schema of ``float64`` fields
-        (``logger.mcap.encoding=cdr``); else ``data`` holds the raw bytes.
+        Decode messages into dicts: JSON, and ROS 2 CDR through ``mcap-ros2-support`` (the
+        recorder's field names restored, ``logger.mcap.encoding=cdr``); else ``data`` holds the
+        raw bytes.
 
     Returns
     -------
@@ -186,16 +198,34 @@ def read_mcap(path: str | Path, *, recover: bool = True, decode: bool = True) ->
     from mcap.reader import NonSeekingReader, make_reader
 
     p = Path(path)
+    size = p.stat().st_size
     log = McapLog(complete=mcap_is_complete(p))
     if log.complete:
-        with open(p, "rb") as f:
-            reader = make_reader(f, validate_crcs=True)
-            _collect(reader.iter_messages(log_time_order=False), log, decode)
-            log.metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            log.attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
-        return log
+        try:
+            with open(p, "rb") as f:
+                reader = make_reader(f, validate_crcs=True)
+                _collect(reader.iter_messages(log_time_order=False), log, decode)
+                log.metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+                log.attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
+            return log
+        except Exception as exc:  # noqa: BLE001 - a damaged file with an intact footer
+            log = McapLog(complete=False, error=f"{type(exc).__name__}: {exc}")
     if not recover:
-        raise ValueError(f"{p}: MCAP file is incomplete (no summary/footer); use recover=True")
+        raise ValueError(
+            f"{p}: MCAP file is incomplete ({log.error or 'no summary/footer'}); use recover=True"
+        )
+    if size == 0:
+        log.error = "empty file"
+        return log
+    with open(p, "rb") as f:
+        head = f.read(len(_MAGIC))
+    if head != _MAGIC[: len(head)] or len(head) < len(_MAGIC):
+        log.error = (
+            f"not an MCAP file ({size} bytes)"
+            if head != _MAGIC[: len(head)]
+            else f"header cut short ({size} bytes)"
+        )
+        return log
     with open(p, "rb") as f:
         it = NonSeekingReader(f, validate_crcs=True).iter_messages(log_time_order=False)
         _collect(_guarded(it, log), log, decode)
@@ -206,6 +236,10 @@ def read_mcap(path: str | Path, *, recover: bool = True, decode: bool = True) ->
     with open(p, "rb") as f:
         for a in _guarded(NonSeekingReader(f).iter_attachments(), scratch):
             log.attachments[a.name] = bytes(a.data)
+    if log.error is None:  # read to the end without a footer
+        log.error = "no summary/footer"
+    elif log.error.endswith(": "):
+        log.error = log.error[:-2] + " (the file ends inside a record)"
     return log
 
 
@@ -248,13 +282,24 @@ def _rrd_chunks(path: Path) -> list:
     return RrdReader(str(path)).stream().to_chunks()
 
 
+class RrdFrames(dict):
+    """What :func:`read_rrd` returns: entity path -> DataFrame, plus ``complete`` and ``error``.
+
+    ``complete`` is True when the file was read whole and has Rerun's footer (the recorder
+    closed it); ``error`` says why it is not (``None`` when complete).
+    """
+
+    complete: bool = True
+    error: str | None = None
+
+
 def read_rrd(
     path: str | Path,
     *,
     static: bool = False,
     entities: list[str] | None = None,
     recover: bool = True,
-) -> dict[str, Any]:
+) -> RrdFrames:
     """Read a Rerun recording into one pandas DataFrame per entity.
 
     Parameters
@@ -268,46 +313,36 @@ def read_rrd(
         Only these entity paths.
     recover : bool
         If the file cannot be read as a whole (a crash cut its last frame), read its complete
-        frames (see :func:`rrd_complete_prefix`).
+        frames (see :func:`rrd_complete_prefix`). Empty, header-only and garbage files then give
+        an empty result marked incomplete instead of raising. With ``False`` an unreadable file
+        raises :class:`ValueError`.
 
     Returns
     -------
-    dict of str -> pandas.DataFrame
-        Keyed by entity path. Time-indexed frames have one column per timeline (``sim_time`` as
-        ``timedelta64[ns]``, ``step``, ``subsystem``), sorted by them, and one column per
-        component (e.g. ``Scalars:scalars``, each cell an array; see :func:`rrd_scalars`).
+    RrdFrames
+        A dict keyed by entity path. Time-indexed frames have one column per timeline
+        (``sim_time`` as ``timedelta64[ns]``, ``step``, ``subsystem``), sorted by them, and one
+        column per component (e.g. ``Scalars:scalars``, each cell an array; see
+        :func:`rrd_scalars`). ``.complete`` / ``.error`` tell whether the file was whole.
+
+    Raises
+    ------
+    FileNotFoundError
+        If ``path`` does not exist.
 
     Notes
     -----
     Uses ``RrdReader(path).stream()`` and arrow record batches; datafusion
     (``rerun-sdk[catalog]``) is not needed.
     """
-    import os
-    import tempfile
-    import warnings
-
     import pandas as pd
 
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(p)
-    try:
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message=".*no footer/manifest.*")
-            chunks = _rrd_chunks(p)
-    except (RuntimeError, OSError, ValueError):
-        if not recover:
-            raise
-        data = p.read_bytes()
-        fd, tmp = tempfile.mkstemp(suffix=".rrd")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(data[: rrd_complete_prefix(data)])
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # "no footer/manifest": expected here
-                chunks = _rrd_chunks(Path(tmp))
-        finally:
-            os.unlink(tmp)
+    out = RrdFrames()
+    chunks, out.error = _rrd_chunks_or_reason(p, recover)
+    out.complete = out.error is None
     wanted = set(entities) if entities is not None else None
     parts: dict[str, list] = {}
     for chunk in chunks:
@@ -323,7 +358,6 @@ def read_rrd(
                 continue
             cols[name] = _column_to_pandas(rb.column(name)).reset_index(drop=True)
         parts.setdefault(ent, []).append(pd.DataFrame(cols))
-    out: dict[str, Any] = {}
     for ent, frames in parts.items():
         df = pd.concat(frames, ignore_index=True) if len(frames) > 1 else frames[0]
         keys = [k for k in ("step", "sim_time", "subsystem") if k in df.columns]
@@ -331,6 +365,49 @@ def read_rrd(
             df = df.sort_values(keys, kind="stable").reset_index(drop=True)
         out[ent] = df
     return out
+
+
+def _read_chunks_quietly(p: Path) -> tuple[list, str | None]:
+    """(chunks, None) or (chunks, "no footer") for a readable file; raises if unreadable."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        chunks = _rrd_chunks(p)
+    footer = any("footer" in str(w.message) for w in caught)
+    return chunks, ("no footer/manifest (not closed)" if footer else None)
+
+
+def _rrd_chunks_or_reason(p: Path, recover: bool) -> tuple[list, str | None]:
+    """The file's chunks and why it is incomplete (``None``: complete)."""
+    import os
+    import tempfile
+
+    data = p.read_bytes()
+    if len(data) < 12 or data[:4] != b"RRF2":
+        reason = "empty file" if not data else f"not a Rerun RRF2 file ({len(data)} bytes)"
+        if not recover:
+            raise ValueError(f"{p}: {reason}")
+        return [], reason
+    try:
+        return _read_chunks_quietly(p)
+    except (RuntimeError, OSError, ValueError) as exc:
+        if not recover:
+            raise ValueError(f"{p}: unreadable Rerun file: {exc}") from exc
+        whole_error = f"{type(exc).__name__}: {exc}"
+    cut = rrd_complete_prefix(data)
+    if cut <= 12:
+        return [], f"no complete frame ({len(data)} bytes; {whole_error})"
+    fd, tmp = tempfile.mkstemp(suffix=".rrd")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data[:cut])
+        chunks, _ = _read_chunks_quietly(Path(tmp))
+    except (RuntimeError, OSError, ValueError) as exc:
+        return [], f"unreadable ({type(exc).__name__}: {exc})"
+    finally:
+        os.unlink(tmp)
+    return chunks, f"cut short: read the complete frames ({cut} of {len(data)} bytes)"
 
 
 def rrd_scalars(frame: Any, column: str = "Scalars:scalars") -> np.ndarray:
