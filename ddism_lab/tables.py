@@ -7,7 +7,11 @@ contain run folders (a multirun folder, ``outputs/``) and glob patterns, and
 :func:`collect_table` turns them into one row each with the paper's columns (Network,
 Available Z_i, Topology, N, T, RT (sec), MU (Mb)) followed by the network's ``kappa``, whether it
 was certified, the paper's values where the run is a paper experiment (the ``paper`` block of
-its config), the design inputs and the run's ``status``:
+its config), the design inputs and the run's ``status``. ``T`` shows the data horizons the
+subsystems' designs actually ended with and their shares (from ``design.parquet``; the counts
+are in ``T counts``), ``RT SDP (sec)`` the paper's RT (SDP time per subsystem) beside our full
+per-subsystem cost ``RT (sec)``, and ``held (Mb)`` the bytes kept per subsystem beside ``MU``
+(see :data:`DEFINITIONS`, which the captions carry):
 
 ``complete``
     ``COMPLETE`` marker and a readable ``metrics.json`` (the design may still not certify:
@@ -21,8 +25,9 @@ its config), the design inputs and the run's ``status``:
 Never raises on a bad run folder: what can be read is shown, the rest is left empty.
 
 CSV keeps full precision (floats round-trip to the values in ``metrics.json``); Markdown and
-LaTeX show 4 significant digits. The LaTeX table uses booktabs rules, escapes every cell and
-carries the paper's caption.
+LaTeX show 4 significant digits (see :mod:`ddism_lab.table_render`: Markdown free text in code
+spans; LaTeX with booktabs rules, siunitx columns, ``Z_i`` as mathematics, every cell escaped,
+no scaling, the paper's caption plus the definitions).
 """
 
 from __future__ import annotations
@@ -30,7 +35,6 @@ from __future__ import annotations
 import argparse
 import glob
 import json
-import math
 import os
 import re
 import sys
@@ -38,7 +42,11 @@ from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
+
+from ddism_lab import table_render as _render
+from ddism_lab.table_render import FLOAT_COLUMNS, INT_COLUMNS, latex_escape
 
 __all__ = [
     "CAPTION",
@@ -64,6 +72,16 @@ CAPTION = (
     "each subsystem."
 )
 LABEL = "table: info"
+#: What the computed columns mean (appended to the caption of the LaTeX table, in the README).
+DEFINITIONS = (
+    "T: the data horizons the subsystems' designs ended with, with their share of the "
+    "subsystems (Algorithm 1 re-collects longer data for a subsystem it cannot certify; the "
+    "counts are in the CSV). RT: the design's wall time per subsystem, i.e. data collection, "
+    "SDP, ISM gains and verification summed over every round, plus the network composition, "
+    "divided by N. RT_SDP: the SDP solve time alone per subsystem (the paper's RT). MU: the "
+    "peak resident memory of the design process above its baseline, divided by N (Mbit). "
+    "held: the data and design results kept per subsystem (Mbit), which does not grow with N."
+)
 
 #: Columns of the table, in order (the paper's seven first).
 COLUMNS: tuple[str, ...] = (
@@ -73,7 +91,9 @@ COLUMNS: tuple[str, ...] = (
     "N",
     "T",
     "RT (sec)",
+    "RT SDP (sec)",
     "MU (Mb)",
+    "held (Mb)",
     "kappa",
     "certified",
     "paper N",
@@ -84,6 +104,7 @@ COLUMNS: tuple[str, ...] = (
     "mu_i",
     "seed",
     "design wall (s)",
+    "T counts",
     "status",
     "note",
     "overrides",
@@ -96,8 +117,11 @@ PAPER_COLUMNS: tuple[str, ...] = (
     "Topology",
     "N",
     "T",
+    "T counts",
     "RT (sec)",
+    "RT SDP (sec)",
     "MU (Mb)",
+    "held (Mb)",
     "kappa",
     "certified",
     "paper kappa",
@@ -105,38 +129,15 @@ PAPER_COLUMNS: tuple[str, ...] = (
     "paper MU (Mb)",
     "status",
 )
-_INT_COLUMNS = ("N", "T", "paper N", "seed")
-_FLOAT_COLUMNS = (
-    "RT (sec)",
-    "MU (Mb)",
-    "kappa",
-    "paper kappa",
-    "paper RT (sec)",
-    "paper MU (Mb)",
-    "kappa_i",
-    "mu_i",
-    "design wall (s)",
-)
-_LATEX_HEADERS = {
-    "Available Z_i": r"Available $\mathcal{Z}_i(x_i)$",
-    "N": r"$N$",
-    "T": r"$\mathcal{T}$",
-    "RT (sec)": r"\textsf{RT} (sec)",
-    "MU (Mb)": r"\textsf{MU} (Mb)",
-    "kappa": r"$\kappa$",
-    "paper N": r"paper $N$",
-    "paper kappa": r"paper $\kappa$",
-    "paper RT (sec)": r"paper \textsf{RT} (sec)",
-    "paper MU (Mb)": r"paper \textsf{MU} (Mb)",
-    "kappa_i": r"$\kappa_i$",
-    "mu_i": r"$\mu_i$",
-}
+_INT_COLUMNS = INT_COLUMNS
+#: Text columns of the frame (``T`` is text: the horizons used with their shares).
+_TEXT_COLUMNS = ("T", "T counts")
+_FLOAT_COLUMNS = FLOAT_COLUMNS
 #: Output formats of :func:`write_tables` and their file suffixes.
 FORMATS = {"csv": ".csv", "md": ".md", "tex": ".tex"}
 #: The paper's row order (Table I).
 PAPER_ORDER = ("fully_connected", "ring", "binary_tree", "star", "line")
 _MARKERS = ("metrics.json", "COMPLETE", "FAILED", "config.yaml")
-_MISSING = "-"
 
 
 # ---------------------------------------------------------------------------------- discovery
@@ -277,6 +278,41 @@ def _pretty_topology(name: Any) -> Any:
     return text[:1].upper() + text[1:]
 
 
+def _horizons(path: Path) -> dict[int, int] | None:
+    """``{T: number of subsystems}`` from the ``T`` column of ``design.parquet`` (each
+    subsystem's final data horizon), or None if the file or column is missing/unreadable."""
+    if not path.is_file():
+        return None
+    try:
+        import pyarrow.parquet as pq
+
+        col = pq.read_table(path, columns=["T"]).column("T").to_numpy(zero_copy_only=False)
+    except Exception:  # noqa: BLE001 - a damaged or older table: fall back to metrics.json
+        return None
+    values, counts = np.unique(col[~pd.isna(col)].astype(np.int64), return_counts=True)
+    return {int(v): int(c) for v, c in zip(values, counts, strict=True)} or None
+
+
+def _horizon_text(counts: dict[int, int]) -> tuple[str, str]:
+    """(``"10 (71 %) / 20 (28 %) / 40 (1 %)"``, ``"10: 710; 20: 280; 40: 10"``).
+
+    Examples
+    --------
+    >>> _horizon_text({10: 710, 20: 285, 40: 5})
+    ('10 (71 %) / 20 (28 %) / 40 (0.5 %)', '10: 710; 20: 285; 40: 5')
+    >>> _horizon_text({10: 8})
+    ('10 (100 %)', '10: 8')
+    """
+    total = sum(counts.values())
+    parts = []
+    for T, c in sorted(counts.items()):
+        pct = 100.0 * c / total
+        text = f"{pct:.0f}" if pct >= 1 else f"{pct:.1g}"  # never "0 %" for a used horizon
+        parts.append(f"{T} ({text} %)")
+    full = "; ".join(f"{T}: {c}" for T, c in sorted(counts.items()))
+    return " / ".join(parts), full
+
+
 def load_run(run: str | os.PathLike) -> dict[str, Any]:
     """One table row from a run folder; never raises.
 
@@ -328,9 +364,19 @@ def load_run(run: str | os.PathLike) -> dict[str, Any]:
     row["Network"] = m.get("experiment") or cfg.get("experiment_name")
     row["Topology"] = _pretty_topology(m.get("topology") or _get(cfg, "topology", "name"))
     row["N"] = _number(m.get("N", _get(cfg, "topology", "n_subsystems")))
-    row["T"] = _number(m.get("T", _get(cfg, "data", "T")))
+    horizons = _horizons(run / "design.parquet")
+    if horizons:
+        row["T"], row["T counts"] = _horizon_text(horizons)
+    else:  # no design table: the configured horizon (round 0)
+        t0 = _number(m.get("T", _get(cfg, "data", "T")))
+        row["T"] = None if t0 is None else str(int(t0))
+    n = _number(m.get("N"))
     row["RT (sec)"] = _number(m.get("rt_s_per_subsystem"))
+    sdp = _number(_get(m, "stage_s", "sdp"))
+    row["RT SDP (sec)"] = sdp / n if sdp is not None and n else None
     row["MU (Mb)"] = _number(m.get("mu_mbit_per_subsystem"))
+    held = _number(m.get("held_bytes_per_subsystem"))
+    row["held (Mb)"] = held * 8 / 1e6 if held is not None else None
     row["kappa"] = _number(m.get("kappa"))
     certified = m.get("certified")
     row["certified"] = certified if isinstance(certified, bool) else None
@@ -383,81 +429,26 @@ def order_like_paper(df: pd.DataFrame) -> pd.DataFrame:
     return df.assign(_k=key).sort_values("_k", kind="stable").drop(columns="_k")
 
 
-def _is_missing(value: Any) -> bool:
-    if value is None or value is pd.NA:
-        return True
-    return isinstance(value, float) and math.isnan(value)
-
-
-def _fmt(col: str, value: Any) -> str:
-    if _is_missing(value):
-        return _MISSING
-    if col == "certified":
-        return "yes" if bool(value) else "no"
-    if col in _INT_COLUMNS:
-        return str(int(value))
-    if col in _FLOAT_COLUMNS:
-        text = f"{float(value):.4g}"
-        # the paper reports RT as an upper bound ("< 0.2")
-        return f"< {text}" if col == "paper RT (sec)" else text
-    return str(value)
-
-
-def _display(df: pd.DataFrame) -> pd.DataFrame:
-    return pd.DataFrame({c: [_fmt(c, v) for v in df[c]] for c in df.columns}, dtype=object)
-
-
 def to_markdown(df: pd.DataFrame, caption: str = CAPTION) -> str:
-    """Markdown (GitHub pipe table) with 4 significant digits, preceded by the caption."""
-    body = _display(df).to_markdown(index=False, disable_numparse=True)
-    return f"**Table I.** {caption}\n\n{body}\n"
+    """Markdown (GitHub pipe table): 4 significant digits, free text in code spans, caption
+    (``caption`` followed by :data:`DEFINITIONS`)."""
+    return _render.to_markdown(df, caption + " " + DEFINITIONS)
 
 
-_LATEX_SPECIALS = {
-    "\\": r"\textbackslash{}",
-    "&": r"\&",
-    "%": r"\%",
-    "$": r"\$",
-    "#": r"\#",
-    "_": r"\_",
-    "{": r"\{",
-    "}": r"\}",
-    "~": r"\textasciitilde{}",
-    "^": r"\textasciicircum{}",
-}
+def to_latex(
+    df: pd.DataFrame,
+    caption: str = CAPTION,
+    label: str = LABEL,
+    *,
+    columns: str | Sequence[str] = "paper",
+) -> str:
+    r"""LaTeX ``table*``: booktabs, siunitx ``S`` columns, math ``Z_i``, escaped text, no scaling.
 
-
-def latex_escape(text: str) -> str:
-    r"""Escape LaTeX's special characters.
-
-    Examples
-    --------
-    >>> print(latex_escape("paper_ring 5% {a}"))
-    paper\_ring 5\% \{a\}
+    ``columns="paper"`` (default) is the paper-width set, ``"all"`` every column of ``df``. The
+    caption is ``caption`` followed by :data:`DEFINITIONS`. Needs
+    ``\usepackage{booktabs,siunitx,array}``; see :mod:`ddism_lab.table_render`.
     """
-    return "".join(_LATEX_SPECIALS.get(ch, ch) for ch in str(text))
-
-
-def to_latex(df: pd.DataFrame, caption: str = CAPTION, label: str = LABEL) -> str:
-    """LaTeX ``table`` with booktabs rules, every cell escaped, the paper's caption.
-
-    Needs ``\\usepackage{booktabs}`` and ``\\usepackage{graphicx}`` (``\\resizebox``).
-    """
-    disp = _display(df).map(latex_escape)
-    disp.columns = [_LATEX_HEADERS.get(c, latex_escape(c)) for c in df.columns]
-    text = disp.to_latex(
-        index=False,
-        escape=False,
-        caption=latex_escape(caption),
-        label=label,
-        position="h!",
-        column_format="l" * len(df.columns),
-    )
-    # as in the paper: the tabular is scaled to the line width (needs \usepackage{graphicx})
-    text = text.replace(
-        "\\begin{tabular}", "\\centering\n\\resizebox{\\linewidth}{!}{\\begin{tabular}", 1
-    )
-    return text.replace("\\end{tabular}", "\\end{tabular}}", 1)
+    return _render.to_latex(df, caption + " " + DEFINITIONS, label, columns=columns)
 
 
 def write_tables(
@@ -465,8 +456,12 @@ def write_tables(
     out_dir: str | os.PathLike,
     formats: Iterable[str] = ("csv", "md", "tex"),
     stem: str = "table1",
+    tex_columns: str | Sequence[str] = "paper",
 ) -> dict[str, Path]:
     """Write ``df`` as ``<stem>.csv`` / ``.md`` / ``.tex`` into ``out_dir``.
+
+    CSV and Markdown hold ``df``'s columns; the LaTeX table the ``tex_columns`` set of them
+    (``paper``: the paper-width default, ``all``: every column; see :func:`to_latex`).
 
     Returns
     -------
@@ -485,7 +480,7 @@ def write_tables(
         elif fmt == "md":
             text = to_markdown(df)
         else:
-            text = to_latex(df)
+            text = to_latex(df, columns=tex_columns)
         tmp = path.with_name(path.name + ".tmp")
         tmp.write_text(text)
         os.replace(tmp, path)
@@ -510,6 +505,12 @@ def _parser() -> argparse.ArgumentParser:
         choices=("all", "paper"),
         default="all",
         help="all columns (default) or the compact paper view",
+    )
+    p.add_argument(
+        "--tex-columns",
+        choices=("paper", "all"),
+        default="paper",
+        help="columns of the LaTeX table: the paper-width set (default) or all",
     )
     p.add_argument("--paper-order", action="store_true", help="sort rows like the paper's Table I")
     p.add_argument(
@@ -545,7 +546,7 @@ def main(argv: list[str] | None = None) -> int:
         df = order_like_paper(df)
     if args.columns == "paper":
         df = df[list(PAPER_COLUMNS)]
-    written = write_tables(df, args.out, formats, args.name)
+    written = write_tables(df, args.out, formats, args.name, tex_columns=args.tex_columns)
     if not args.quiet:
         print(to_markdown(df))
     counts = df["status"].value_counts().to_dict()

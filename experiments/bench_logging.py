@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shutil
 import sys
@@ -50,6 +51,8 @@ RECORDERS = {
     "mcap": {"kind": "mcap"},
     "mcap_sync": {"kind": "mcap", "mcap": {"threaded": False}},
     "mcap_cdr": {"kind": "mcap", "mcap": {"encoding": "cdr"}},
+    "mcap_pywriter": {"kind": "mcap", "mcap": {"writer": "mcap"}},
+    "mcap_cdr_pywriter": {"kind": "mcap", "mcap": {"encoding": "cdr", "writer": "mcap"}},
     "all": {"kind": "all"},
     "all_cdr": {"kind": "all", "mcap": {"encoding": "cdr"}},
     # in a child process (logger.process: true)
@@ -58,7 +61,45 @@ RECORDERS = {
     "mcap_cdr_proc": {"kind": "mcap", "process": True, "mcap": {"encoding": "cdr"}},
     "all_proc": {"kind": "all", "process": True},
     "all_cdr_proc": {"kind": "all", "process": True, "mcap": {"encoding": "cdr"}},
+    # the MCAP recorder of an earlier revision (--before REV), in-process, threaded
+    "before_mcap": {"before": "json"},
+    "before_mcap_cdr": {"before": "cdr"},
 }
+#: ``git show`` revision of the ``before_*`` recorders (set by ``--before``).
+BEFORE = {"rev": None, "module": None}
+
+
+def _before_module(rev: str):
+    """``ddism_lab/recorders/mcap_recorder.py`` as of git revision ``rev``, as a module."""
+    import importlib.util
+    import subprocess
+
+    if BEFORE["module"] is None or BEFORE["rev"] != rev:
+        root = Path(__file__).resolve().parents[1]
+        src = subprocess.check_output(
+            ["git", "show", f"{rev}:ddism_lab/recorders/mcap_recorder.py"], cwd=root
+        )
+        spec = importlib.util.spec_from_loader(f"mcap_recorder_{rev}", loader=None)
+        mod = importlib.util.module_from_spec(spec)
+        exec(compile(src, f"{rev}:mcap_recorder.py", "exec"), mod.__dict__)  # noqa: S102
+        BEFORE.update(rev=rev, module=mod)
+    return BEFORE["module"]
+
+
+def build_recorder(name: str, out: Path, run_id: str = "bench"):
+    """The recorder ``name`` of :data:`RECORDERS` writing into ``out``."""
+    cfg = RECORDERS[name]
+    if "before" in cfg:
+        from ddism_lab.recorders.base import FanOut
+
+        if BEFORE["rev"] is None:
+            raise SystemExit(f"{name}: give the revision to compare with, e.g. --before main")
+        mod = _before_module(BEFORE["rev"])
+        out.mkdir(parents=True, exist_ok=True)
+        return FanOut(
+            [mod.McapRecorder(out / "run.mcap", run_id=run_id, encoding=cfg["before"])]
+        )
+    return make_recorder(cfg, out_dir=out, run_id=run_id, config={"bench": True}, version="bench")
 
 
 def synthetic_stream(
@@ -128,13 +169,13 @@ def design_stub(n_sub: int):
     return table, summary
 
 
-def run_recorder(cfg: dict, chunks: list[SimChunk], design, out: Path, work=None) -> dict:
+def run_recorder(cfg: str, chunks: list[SimChunk], design, out: Path, work=None) -> dict:
     """Feed the stream (optionally interleaved with ``work()`` per chunk); time everything."""
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     t0 = time.perf_counter()
     blocking = 0.0
-    rec = make_recorder(cfg, out_dir=out, run_id="bench", config={"bench": True}, version="bench")
+    rec = build_recorder(cfg, out)
     b0 = time.perf_counter()
     rec.log_design(*design)
     blocking += time.perf_counter() - b0
@@ -154,6 +195,50 @@ def run_recorder(cfg: dict, chunks: list[SimChunk], design, out: Path, work=None
         "close_s": t1 - c0,
         "mb": size / 1e6,
     }
+
+
+def writer_bench(chunks: list[SimChunk], tmp: Path, repeat: int) -> list[dict]:
+    """The MCAP writer libraries alone: the block's messages, pre-encoded, written and closed."""
+    from ddism_lab.recorders.factory import concat_chunks, time_ns
+    from ddism_lab.recorders.mcap_encoding import encode_cdr_batch, encode_json_batch
+    from ddism_lab.recorders.mcap_recorder import _FoxgloveSink, _McapLibSink
+
+    c = concat_chunks(chunks)
+    keys = tuple(c.aggregates)
+    R = c.x.shape[1]
+    logs = time_ns(c.t).tolist()
+    out = []
+    for enc, fn in (("json", encode_json_batch), ("cdr", encode_cdr_batch)):
+        t0 = time.perf_counter()
+        payload = fn(c, keys)
+        t_enc = time.perf_counter() - t0
+        for wname, cls in (("foxglove", _FoxgloveSink), ("mcap", _McapLibSink)):
+            best = math.inf
+            for _ in range(repeat):
+                path = tmp / f"w_{wname}_{enc}.mcap"
+                t0 = time.perf_counter()
+                sink = cls(path, compression="zstd", level=1, chunk_size=1 << 20)
+                sink.schema(1, "s", "jsonschema" if enc == "json" else "ros2msg", b"{}")
+                for cid in range(1, R + 2):
+                    sink.channel(cid, f"/t{cid}", enc, 1, {})
+                sink.messages(list(range(1, R + 2)), logs, payload)
+                sink.finish()
+                best = min(best, time.perf_counter() - t0)
+            out.append(
+                {
+                    "encoding": enc,
+                    "writer": wname,
+                    "messages": len(payload),
+                    "encode_s": t_enc,
+                    "write_s": best,
+                    "mb": path.stat().st_size / 1e6,
+                }
+            )
+            print(
+                f"{enc:<5} {wname:<9} {len(payload):>8} msgs  encode {t_enc:6.3f} s  "
+                f"write {best:6.3f} s  {out[-1]['mb']:6.2f} MB"
+            )
+    return out
 
 
 def _round_robin(names: list[str], repeat: int, fn) -> dict[str, dict]:
@@ -219,8 +304,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--e2e", action="store_true", help="also time simulate_from_config")
     p.add_argument("--e2e-experiment", default="paper_fully_connected")
     p.add_argument("--e2e-override", nargs="*", default=[], help="extra Hydra overrides")
+    p.add_argument(
+        "--before",
+        default=None,
+        metavar="REV",
+        help="git revision whose MCAP recorder the before_* recorders run (e.g. main)",
+    )
+    p.add_argument(
+        "--writers",
+        action="store_true",
+        help="also time the MCAP writer libraries alone on the pre-encoded message mix",
+    )
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
+    BEFORE["rev"] = args.before
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_logging_"))
     design = design_stub(args.n_sub)
@@ -245,13 +342,16 @@ def main(argv: list[str] | None = None) -> int:
                 f"{samples * (args.reps + 1)} MCAP messages, {samples * (3 * args.reps + 4)} Rerun "
                 "rows"
             )
+            if args.writers:
+                print("-- writer libraries alone (pre-encoded messages, best of --repeat)")
+                results.setdefault("writers", []).extend(
+                    {"decimate": dec, **r} for r in writer_bench(chunks, tmp, args.repeat)
+                )
             print(f"{'recorder':<10} {'wall s':>8} {'blocking s':>11} {'close s':>8} {'MB':>7}")
             iso = _round_robin(
                 args.recorders,
                 args.repeat,
-                lambda name, chunks=chunks: run_recorder(
-                    RECORDERS[name], chunks, design, tmp / name
-                ),
+                lambda name, chunks=chunks: run_recorder(name, chunks, design, tmp / name),
             )
             for name in args.recorders:
                 best = iso[name]
@@ -272,7 +372,7 @@ def main(argv: list[str] | None = None) -> int:
                     names,
                     args.repeat,
                     lambda name, chunks=chunks, work=work: run_recorder(
-                        RECORDERS[name], chunks, design, tmp / name, work=work
+                        name, chunks, design, tmp / name, work=work
                     ),
                 )
                 base = ov["none"]["wall_s"]
@@ -358,7 +458,7 @@ def end_to_end(args, tmp: Path) -> dict | None:
             d = tmp / f"e2e_{name}"
             shutil.rmtree(d, ignore_errors=True)
             t0 = time.perf_counter()
-            rec = make_recorder(RECORDERS[name], out_dir=d, run_id="e2e", config={}, version="")
+            rec = build_recorder(name, d, run_id="e2e")
             rec.log_design(*design)
             simulate_from_config(
                 res.network,
