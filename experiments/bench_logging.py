@@ -96,9 +96,7 @@ def build_recorder(name: str, out: Path, run_id: str = "bench"):
             raise SystemExit(f"{name}: give the revision to compare with, e.g. --before main")
         mod = _before_module(BEFORE["rev"])
         out.mkdir(parents=True, exist_ok=True)
-        return FanOut(
-            [mod.McapRecorder(out / "run.mcap", run_id=run_id, encoding=cfg["before"])]
-        )
+        return FanOut([mod.McapRecorder(out / "run.mcap", run_id=run_id, encoding=cfg["before"])])
     return make_recorder(cfg, out_dir=out, run_id=run_id, config={"bench": True}, version="bench")
 
 
