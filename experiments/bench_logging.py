@@ -30,7 +30,6 @@ Run::
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import shutil
@@ -43,6 +42,7 @@ import numpy as np
 
 from ddism_lab.recorders.base import SimChunk
 from ddism_lab.recorders.factory import make_recorder
+from ddism_lab.recorders.mcap_encoding import strict_json
 
 RECORDERS = {
     "none": {"kind": "none"},
@@ -394,7 +394,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     if args.json:
-        args.json.write_text(json.dumps(results, indent=2))
+        args.json.write_text(strict_json(results, indent=2))  # NaN/inf as null
     return 0
 
 

@@ -18,7 +18,6 @@ killed. Unknown kinds and unknown or invalid options raise
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import pickle
@@ -636,8 +635,10 @@ def json_default(o: Any) -> Any:
 
 
 def config_json(config: Any) -> str:
-    """The composed config as a JSON string (``{}`` when absent)."""
-    return json.dumps(_plain(config) or {}, default=json_default, sort_keys=True)
+    """The composed config as strict JSON (non-finite numbers as ``null``; ``{}`` when absent)."""
+    from ddism_lab.recorders.mcap_encoding import strict_json
+
+    return strict_json(_plain(config) or {}, sort_keys=True)
 
 
 @dataclass
