@@ -246,8 +246,11 @@ def _round_robin(names: list[str], repeat: int, fn) -> dict[str, dict]:
     for _ in range(repeat):
         for name in names:
             r = fn(name)
+            cpu = min(r.get("cpu_s", math.inf), best.get(name, {}).get("cpu_s", math.inf))
             if name not in best or r["wall_s"] < best[name]["wall_s"]:
                 best[name] = r
+            if math.isfinite(cpu):
+                best[name]["cpu_s"] = cpu  # the least CPU time of the repeats
     return best
 
 
@@ -449,13 +452,16 @@ def end_to_end(args, tmp: Path) -> dict | None:
     simulate_from_config(res.network, res.block, res.certificate, sim_cfg(0.01, 1), seed=0)
     out: list[dict] = []
     for dec in args.decimate:
-        print(f"-- decimate={dec}")
-        print(f"{'recorder':<10} {'sim+log s':>10} {'added s':>8} {'added %':>8}")
+        print(f"-- decimate={dec} (wall: best of --repeat; CPU: this process, all threads)")
+        print(
+            f"{'recorder':<10} {'sim+log s':>10} {'added s':>8} {'added %':>8} "
+            f"{'CPU s':>7} {'added CPU %':>11}"
+        )
 
         def one(name: str, dec: int = dec) -> dict:
             d = tmp / f"e2e_{name}"
             shutil.rmtree(d, ignore_errors=True)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             rec = build_recorder(name, d, run_id="e2e")
             rec.log_design(*design)
             simulate_from_config(
@@ -467,13 +473,15 @@ def end_to_end(args, tmp: Path) -> dict | None:
                 callbacks=[rec],
             )
             rec.close()
-            return {"wall_s": time.perf_counter() - t0}
+            return {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}
 
         names = ["none", *[r for r in args.recorders if r != "none"]]
         best = _round_robin(names, args.repeat, one)
         base = best["none"]["wall_s"]
+        cbase = best["none"]["cpu_s"]
         for name in names:
             added = best[name]["wall_s"] - base
+            cpu = best[name]["cpu_s"]
             out.append(
                 {
                     "recorder": name,
@@ -481,10 +489,13 @@ def end_to_end(args, tmp: Path) -> dict | None:
                     "wall_s": best[name]["wall_s"],
                     "added_s": added,
                     "added_pct": 100 * added / base,
+                    "cpu_s": cpu,
+                    "added_cpu_pct": 100 * (cpu - cbase) / cbase,
                 }
             )
             print(
-                f"{name:<10} {best[name]['wall_s']:10.3f} {added:8.3f} {100 * added / base:7.1f}%"
+                f"{name:<10} {best[name]['wall_s']:10.3f} {added:8.3f} {100 * added / base:7.1f}% "
+                f"{cpu:7.3f} {100 * (cpu - cbase) / cbase:10.1f}%"
             )
     return {"runs": out}
 
