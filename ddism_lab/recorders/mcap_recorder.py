@@ -58,12 +58,6 @@ from typing import Any
 import numpy as np
 
 from ddism_lab.recorders.base import SimChunk
-from ddism_lab.recorders.factory import (
-    BinBuffer,
-    design_columns,
-    summary_scalars,
-    time_ns,
-)
 from ddism_lab.recorders.mcap_encoding import (
     FIELDS_KEY,
     encode_cdr_batch,
@@ -76,6 +70,12 @@ from ddism_lab.recorders.mcap_encoding import (
     state_descriptions,
     state_fields,
     strict_json,
+)
+from ddism_lab.recorders.payload import (
+    BinBuffer,
+    design_columns,
+    summary_scalars,
+    time_ns,
 )
 from ddism_lab.util import to_plain
 

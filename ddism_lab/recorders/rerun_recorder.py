@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from ddism_lab.recorders.base import SimChunk
-from ddism_lab.recorders.factory import (
+from ddism_lab.recorders.payload import (
     BinBuffer,
     concat_chunks,
     config_json,
