@@ -102,7 +102,8 @@ def design_mixed_ring(N: int):
 
     from hydra import compose, initialize_config_dir
 
-    from ddism_lab.mixed import build_mixed_network, design_mixed
+    from ddism_lab.network_config import network_from_config, root_settings
+    from ddism_lab.network_design import design_classes
     from ddism_lab.util import to_plain
 
     with initialize_config_dir(config_dir=str(Path(CONF).resolve()), version_base="1.3"):
@@ -112,11 +113,13 @@ def design_mixed_ring(N: int):
                        "parallel.progress=false"],
         )  # fmt: skip
     t0 = time.perf_counter()
-    mixed = build_mixed_network(to_plain(cfg))
-    d = design_mixed(mixed)
+    plain = to_plain(cfg)
+    settings = root_settings(plain)
+    network = network_from_config(plain, settings)
+    d = design_classes(network, settings)
     assert d.certificate.certified, d.certificate.message
     print(f"designed mixed_ring: N={N} in {time.perf_counter() - t0:.1f} s")
-    return mixed, d.blocks
+    return network, d.blocks
 
 
 def hetero_vs_homogeneous(ring_res, rows: list, horizon: float) -> None:
