@@ -11,7 +11,8 @@ paper ring, both in the same fused kernel and the same run. Run from the reposit
 
     python experiments/bench_simulate.py            # full (a few minutes)
     python experiments/bench_simulate.py --quick    # 1 s horizons, N=20,000 large ring
-    python experiments/bench_simulate.py --hetero   # only heterogeneous vs homogeneous (~2 min)
+    python experiments/bench_simulate.py --hetero   # only heterogeneous vs homogeneous (~1 min)
+    python experiments/bench_simulate.py --limit    # only the kernel vs a plain fused loop
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import argparse
 import resource
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -140,6 +142,103 @@ def hetero_vs_homogeneous(ring_res, rows: list, horizon: float) -> None:
           f"(goal >= 0.5)")  # fmt: skip
 
 
+def plain_loop_source(net) -> str:
+    """A plain fused numba loop over the same closed loop (ISM, Euler, h = dt, the plant's
+    x-free perturbation, CSR coupling): no recording, reductions, branches or checks. What
+    one core can do with these dynamics, the limit the kernel is measured against."""
+    from ddism_lab.simulate.codegen import _FAST_TRIG_SOURCE, _ClassSpec, _cse, _lin
+
+    sp = _ClassSpec.build(net.plant, net.dictionary, net.pattern)
+    n, m, z = sp.n, sp.m, sp.z
+    L = ["import math", "import numpy as np", "from numba import njit", _FAST_TRIG_SOURCE]
+    L += ["@njit(error_model='numpy')",
+          "def plain(X, Xn, Zeta, K, CF, C, Theta, indptr, indices, weights, n_steps, dt):",
+          "    N = X.shape[0]",
+          "    for k in range(n_steps):",
+          "        t = k * dt"]  # fmt: skip
+    L += ["        " + ln for ln in _cse([(f"g{c}", g) for c, g in enumerate(sp.gamma_src)], "_g")]
+    L += ["        for i in range(N):"]
+    body = [f"y{a} = 0.0" for a in range(n)]
+    body += [
+        "for e in range(indptr[i], indptr[i + 1]):",
+        "    j = indices[e]",
+        "    w = weights[e]",
+    ]
+    body += [f"    y{a} += w * X[j, {a}]" for a in range(n)]
+    ys = [f"y{b}" for b in range(n)]
+    body += [f"dw{a} = {_lin(sp.pattern[a], ys)}" for a in range(n)]
+    body += [f"x{a + 1} = X[i, {a}]" for a in range(n)]
+    targets = [(f"f{a}", f) for a, f in enumerate(sp.f_src)]
+    targets += [(f"z{n + k}", d) for k, d in enumerate(sp.dict_src)]
+    body += _cse(targets, "_t", fast_trig=True)
+    body += [f"z{a} = x{a + 1}" for a in range(n)]
+    for c in range(m):
+        body.append(f"u{c} = " + " + ".join(f"K[i, {c}, {k}] * z{k}" for k in range(z)))
+        cx = " + ".join(f"C[i, {c}, {a}] * x{a + 1}" for a in range(n))
+        body.append(f"s{c} = {cx} + Zeta[i, {c}]")
+    assert m == 1, "the plain loop is written for the paper's single-input subsystem"
+    body.append("u0 = u0 - Theta[i] * ((s0 > 0.0) - (s0 < 0.0))")
+    for c in range(m):
+        cf = " + ".join(f"CF[i, {c}, {k}] * z{k}" for k in range(z))
+        cd = " + ".join(f"C[i, {c}, {a}] * dw{a}" for a in range(n))
+        body.append(f"Zeta[i, {c}] = Zeta[i, {c}] - dt * (({cf}) + ({cd}))")
+    ug = [f"(u{c} + g{c})" for c in range(m)]
+    for a in range(n):
+        body.append(f"Xn[i, {a}] = x{a + 1} + dt * (f{a} + {_lin(sp.B[a], ug)} + dw{a})")
+    L += ["            " + ln for ln in body]
+    L += ["        X, Xn = Xn, X", "    return X"]
+    return "\n".join(L) + "\n"
+
+
+def plain_loop_rate(net, block, *, horizon: float, dt: float = 1e-4) -> float:
+    """Subsystem-steps per second of :func:`plain_loop_source` (compiled first)."""
+    import importlib.util
+    import tempfile
+
+    from ddism_lab.simulate import draw_initial_states
+
+    src = plain_loop_source(net)
+    path = Path(tempfile.mkdtemp()) / "plain_loop.py"
+    path.write_text(src)
+    spec = importlib.util.spec_from_file_location("plain_loop", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    N = net.n_subsystems
+    o = np.argsort(block.index)
+    K, F, C = block.K[o], block.F[o], block.C[o]
+    CF = np.einsum("imn,inz->imz", C, F)
+    Theta = np.ascontiguousarray(block.scalars["Theta"][o])
+    ic = net.interconnection
+    args = (np.array(ic.indptr, np.int64), np.array(ic.indices, np.int64),
+            np.array(ic.weights, np.float64))  # fmt: skip
+    X = draw_initial_states(N, net.n_states, 1.0, seed=0)
+    Zeta = -np.einsum("imn,in->im", C, X)
+    mod.plain(X.copy(), X.copy(), Zeta.copy(), K, CF, C, Theta, *args, 1, dt)  # compile
+    steps = max(1, round(horizon / dt))
+    t0 = time.perf_counter()
+    mod.plain(X.copy(), np.empty_like(X), Zeta, K, CF, C, Theta, *args, steps, dt)
+    return N * steps / (time.perf_counter() - t0)
+
+
+def kernel_vs_limit(ring_res, rows: list, horizon: float) -> None:
+    """The fused kernel (recording at the default decimation) beside the plain-loop limit
+    and the numpy step, the paper ring, one core, same run."""
+    net, block = ring_res.network, ring_res.block
+    print(f"\nkernel vs the plain fused-loop limit (paper ring N=2000, ISM, {horizon} s, 1 core):")
+    lim, ker = [], []
+    for _ in range(2):  # alternate, so both see the same machine load
+        lim.append(plain_loop_rate(net, block, horizon=horizon))
+        ker.append(run_case("paper ring, fused kernel", net, block, horizon=horizon,
+                            rows=rows).metrics["subsystem_steps_per_s"])  # fmt: skip
+        print(f"  plain fused loop (no recording)    {lim[-1]:.3g} subsystem-steps/s")
+    npy = run_case("paper ring, numpy step", net, block, horizon=0.02, engine="numpy", rows=rows)
+    k, p = max(ker), max(lim)
+    print(
+        f"  best of 2: kernel {k:.3g}, plain loop {p:.3g} ({k / p:.2f} of the limit; goal "
+        f">= 0.75 and >= 3e7 per core), numpy {npy.metrics['subsystem_steps_per_s']:.3g}"
+    )
+
+
 def run_case(label, net, block, *, horizon, rows, **kw):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the mixed class's |gamma| beside the other's bound
@@ -170,15 +269,22 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="1 s horizons, N=20,000 large ring")
     ap.add_argument("--hetero", action="store_true", help="only heterogeneous vs homogeneous")
+    ap.add_argument("--limit", action="store_true", help="only the kernel vs the plain loop")
     args = ap.parse_args()
     T = 1.0 if args.quick else 5.0
     big = 20_000 if args.quick else 100_000
     rows: list[tuple] = []
-    if args.hetero:
-        hetero_vs_homogeneous(design("paper_ring"), rows, horizon=1.0)
+    ap_only = args.hetero or args.limit
+    if ap_only:
+        ring = design("paper_ring")
+        if args.hetero:
+            hetero_vs_homogeneous(ring, rows, horizon=1.0)
+        if args.limit:
+            kernel_vs_limit(ring, rows, horizon=1.0)
         return
     nets = {k: design(f"paper_{k}") for k in ("ring", "fully_connected", "binary_tree")}
     hetero_vs_homogeneous(nets["ring"], rows, horizon=T)
+    kernel_vs_limit(nets["ring"], rows, horizon=T)
     print("\nfused numba kernel vs plain numpy (ISM, x(0) in [-1, 1], dt=1e-4, Euler):")
     for name, res in nets.items():
         for threads in (1, 2):
