@@ -146,7 +146,8 @@ def plain_loop_source(net) -> str:
     """A plain fused numba loop over the same closed loop (ISM, Euler, h = dt, the plant's
     x-free perturbation, CSR coupling): no recording, reductions, branches or checks. What
     one core can do with these dynamics, the limit the kernel is measured against."""
-    from ddism_lab.simulate.codegen import _FAST_TRIG_SOURCE, _ClassSpec, _cse, _lin
+    from ddism_lab.simulate.codegen import _ClassSpec
+    from ddism_lab.simulate.straightline import _FAST_TRIG_SOURCE, _cse, _lin
 
     sp = _ClassSpec.build(net.plant, net.dictionary, net.pattern)
     n, m, z = sp.n, sp.m, sp.z

@@ -29,9 +29,24 @@ nominal data-based closed loop plus the matched residual ``B_i (u^ISM + gamma_i)
 
 Quasi-sliding band and the CLF floor
 ------------------------------------
-One held sample moves ``sigma_i`` by ``h C_i B_i (u^ISM + gamma_i)``, so in the sampled sliding
-mode ``|sigma_i| <= eps_i = h |C_i B_i| (Theta_i + Gamma_i)`` from the first step on (about
-``4e-3`` for ``h = 1e-4``, ``Theta = 20.1``, ``Gamma = 20``, ``C B = 1``). With
+One held sample moves ``sigma_i`` by ``h (C_i B_i (u^ISM + gamma_i) + delta_i)``, where the
+sliding mismatch ``delta_i = C_i (f_i(x) + B_i u_i* + D_i w_i) - C_i (F_i Z_i(x_k) + D_i w_k)``
+is Lemma 1's residual of ``Delta G = I`` at the sample ``x_k`` (zero in exact arithmetic; at
+``|x| = 5e5`` the dictionary's ``x1**2 = 2.5e11`` turns double rounding of ``F_i`` into
+``delta ~ 1e-2``) plus the nominal drift's change over the hold (zero for ``h = dt``). From
+``sigma_k`` in ``(0, eps]`` the next sample is ``sigma_k - h C B Theta + h (C B gamma + delta)``,
+so the sampled loop holds
+
+    |sigma_i| <= eps_i = h (|C_i B_i| (Theta_i + Gamma_i) + max_t |delta_i|)
+
+from the first step on, while ``|delta_i|`` stays below the ISM margin ``eta_i``
+(:func:`ism_margin`). The first term is :func:`sigma_band` (about ``4e-3`` for ``h = 1e-4``,
+``Theta = 20.1``, ``Gamma = 20``, ``C B = 1``); both engines measure ``max |delta|`` along the
+run (metric ``sliding_mismatch``) and check ``max |sigma|`` against the sum (``sigma_band``;
+the nominal term is ``sigma_band_nominal``). The paper's fully connected network from
+``[-5e5, 5e5]`` reaches ``4.0113e-3`` against a nominal ``4.0100e-3``: ``h max |delta| =
+3.1e-6`` closes the gap. Between samples ``sigma`` is measured with ``zeta`` on its segment
+(the controller integrates ``zeta`` a whole period ahead). With
 ``E_i = B_i (C_i B_i)^-1`` the state splits as ``x_i = xi_i + E_i sigma_i`` where ``xi`` obeys the
 nominal network driven by the bounded offset ``E_i sigma_i`` (the matched residual cancels
 exactly). Near the origin the nominal loop is linear, ``A_i = F_i[:, :n]``, so ``|x_i|`` is
@@ -47,15 +62,35 @@ test ``clf_bound_ok`` checks ``V(x(t)) <= V(x(0)) e^{-kappa t} + V_floor`` at ev
 with ``kappa`` the network certificate's rate (Theorem 3, eq. ``New9``). The floor is a practical
 ultimate bound derived as above, not a theorem of the paper.
 
+Status of a scenario
+--------------------
+``ok``; ``band_exceeded`` (``max |sigma|`` after the first sample above ``eps``: the sliding
+mode was lost, e.g. started outside ``ism.region``); ``stiff`` (the step is unstable for the
+closed loop of some subsystem: ``max |R(s lambda)| >= 1`` for the data-based ``A_i`` at
+``s = h`` (sampling) or ``s = dt`` (integrator)); ``diverged`` (a state beyond
+``divergence_threshold`` or NaN/inf; ``max |sigma|`` is then ``inf``). Each comes with a
+warning line and the message names the fix; an ISM scenario that starts outside
+``ism.region`` warns before it runs.
+
+Networks of classes
+-------------------
+A network described by classes (``classes`` with ``plant``, ``dictionary`` and ``members``,
+``n_subsystems`` and ``coupling_matrix()``, see :mod:`ddism_lab.simulate.context`) and one
+design block per class run in the same fused kernel: per-class generated code, the classes'
+rows contiguous, the coupling one sparse matrix over the stacked states. Narrower classes'
+components are NaN in ``x_final`` and in the chunks.
+
 Engines
 -------
 ``engine="numba"`` generates one fused loop over the subsystems per step (coupling, plant,
 dictionary, controller, transient function, perturbation and the recorded aggregates) from the
 validated expressions' :meth:`~ddism_lab.expressions.Expression.to_source` ``(module="math")``
 output (with common sub-expressions shared between plant and dictionary; ``sin``/``cos`` of
-``|x| <= pi/4`` inline, within an ulp of libm); config text is never evaluated. The generated module is written to a cache directory (``$DDISM_LAB_KERNEL_CACHE`` or
-``~/.cache/ddism_lab/kernels``) and compiled with numba's on-disk cache, so every process compiles
-a given (plant, dictionary) kernel once. ``engine="numpy"`` is the plain vectorised reference
+``|x| <= pi/4`` inline, within an ulp of libm); config text is never evaluated. The generated
+module is written to a cache directory (``$DDISM_LAB_KERNEL_CACHE`` or
+``~/.cache/ddism_lab/kernels``) and compiled with numba's on-disk cache, so a given (plant,
+dictionary, coupling kind) kernel is compiled once per machine; with ``sim.n_jobs > 1`` the
+parent compiles it before the workers start (the log says when and for how long). ``engine="numpy"`` is the plain vectorised reference
 (one numpy step at a time) with the same discrete-time algorithm.
 
 Examples
@@ -71,10 +106,12 @@ True
 Layout
 ------
 ``settings`` (the validated ``sim`` group) - ``rng`` (counter-based streams, one mixer) -
-``codegen`` (kernel source) - ``cache`` (generated modules on disk) - ``context`` (design rows
-in storage order) - ``bounds`` (band, CLF floor, ISM margin) - ``params`` (the engines' named
+``straightline`` (code from expressions) - ``codegen`` (kernel source) - ``cache`` (generated
+modules on disk) - ``context`` (design rows in storage order, one or several classes) -
+``bounds`` (band, CLF floor, ISM margin, step amplification) - ``params`` (the engines' named
 interface) - ``engines`` (numba kernel, numpy reference) - ``loop`` (:func:`simulate`) -
-``scenarios`` (:func:`simulate_from_config`).
+``progress`` (per-scenario progress) - ``scenarios`` (:func:`simulate_from_config`, streaming
+from worker processes).
 """
 
 from ddism_lab.simulate.bounds import clf_floor, ism_margin, sigma_band, transient_mismatch
