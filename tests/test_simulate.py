@@ -478,9 +478,10 @@ def test_simulate_from_config_runs_scenarios_streams_and_writes_figures(design, 
     m = out["scenarios"]["fig4"]
     assert m["controller"] == "ism" and m["x0_box"] == [-5e5, 5e5] and m["steps"] == 200
     assert m["kappa"] == pytest.approx(res.certificate.kappa)
-    # scenario by scenario, in time order
-    assert [s for s, _ in seen] == sorted((s for s, _ in seen), key=["fig3", "fig4"].index)
-    assert [k for s, k in seen if s == "fig3"] == sorted(k for s, k in seen if s == "fig3")
+    # every scenario in time order (with n_jobs=2 they stream side by side, interleaved)
+    for name in ("fig3", "fig4"):
+        steps = [k for s, k in seen if s == name]
+        assert steps == sorted(steps) and steps[0] == 0
     names = {Path(p).name for p in out["figures"]}
     assert {"fig3_states.png", "fig4_states.png", "fig4_sliding.png", "lyapunov.png"} <= names
     assert "fig3_sliding.png" not in names
