@@ -34,6 +34,10 @@ class Engine(Protocol):
 
     compile_s: float
 
+    def warm_up(self, st: State, n_rep: int) -> None:
+        """Get ready to run (compile or load the kernel); sets ``compile_s``."""
+        ...
+
     def advance(self, st: State, rec: Records, window: Window) -> int:
         """Advance ``st`` over ``window``, fill ``rec``; return the number of recorded steps."""
         ...
@@ -129,6 +133,9 @@ class _NumpyEngine:
             mine = rows[(rows >= c.lo) & (rows < c.hi)]
             self.reps.append((mine - c.lo, design.rep_slot[mine]))
         self.compile_s = 0.0
+
+    def warm_up(self, st: State, n_rep: int) -> None:
+        """Nothing to compile."""
 
     # ---------------------------------------------------------------- one class's terms
     def _gamma(self, st: State, k: int, X: np.ndarray, t: float) -> np.ndarray:

@@ -224,8 +224,7 @@ def simulate(
         integrator=run.integrator,
         threads=run.threads,
     )
-    if run.engine == "numba":
-        engine_.warm_up(st, run.rows.size)
+    engine_.warm_up(st, run.rows.size)
     t_loop = time.perf_counter()
     outcome = _advance_blocks(engine_, st, ctx, run, checks, callbacks)
     timing = {
