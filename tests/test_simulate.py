@@ -715,3 +715,50 @@ def test_a_class_network_needs_one_block_per_class():
     net, blocks = _mixed_ring(8)
     with pytest.raises(SimulationError, match="one design block per class"):
         simulate(net, blocks[:1], x0=1.0, horizon=1e-3)
+
+
+@pytest.mark.slow
+def test_a_killed_run_keeps_each_scenario_up_to_about_a_second_before_the_kill(tmp_path):
+    """The CLI with sim.n_jobs=2 and the MCAP logger, killed while both scenarios run: run.mcap
+    (read back by the robust reader) holds each scenario up to ~1 simulated second before the
+    last progress line the run printed for it."""
+    import os
+    import re
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from ddism_lab.recorders.recovery import read_mcap
+
+    run_dir = tmp_path / "run"
+    cmd = [
+        sys.executable, "-m", "ddism_lab.cli", "experiment=paper_ring",
+        "topology.n_subsystems=1000", "logger=mcap", "sim.n_jobs=2", "sim.figures=false",
+        "sim.representatives=2", f"hydra.run.dir={run_dir}",
+        "sim.scenarios=[{name: a, controller: iss_only, horizon: 40},"
+        " {name: b, controller: ism, horizon: 40}]",
+    ]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    proc = subprocess.Popen(
+        cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env,
+        start_new_session=True,
+    )  # fmt: skip
+    seen: dict[str, float] = {}
+    deadline = time.monotonic() + 400
+    try:
+        for line in proc.stderr:
+            m = re.match(r"sim (\w+): ([0-9.e+-]+)/40 s simulated", line)
+            if m:
+                seen[m.group(1)] = float(m.group(2))
+            if len(seen) == 2 and min(seen.values()) >= 8.0 or time.monotonic() > deadline:
+                break
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert len(seen) == 2 and min(seen.values()) >= 8.0, seen
+    log = read_mcap(run_dir / "run.mcap")
+    assert not log.complete
+    for name, t_seen in seen.items():
+        times = [m.log_time * 1e-9 for m in log.messages if m.topic == f"/{name}/network/summary"]
+        assert times and max(times) >= t_seen - 1.5, (name, t_seen, max(times, default=None))
