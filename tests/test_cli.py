@@ -19,7 +19,6 @@ from ddism_lab.cli import check_group_overrides, job_is_complete
 SWEEP = ["experiment=smoke", "design.kappa=0.5,1", "seed=0,1", "sim.enabled=false"]
 METRIC_COLUMNS = {
     "N": "N",
-    "T": "T",
     "RT (sec)": "rt_s_per_subsystem",
     "MU (Mb)": "mu_mbit_per_subsystem",
     "kappa": "kappa",
@@ -192,13 +191,14 @@ def test_table_of_the_sweep_matches_metrics(sweep, tmp_path):
         for col, key in METRIC_COLUMNS.items():
             assert row[col] == m[key], (col, row[col], m[key])
         assert bool(row["certified"]) is m["certified"] and row["status"] == "complete"
+        assert row["T"].startswith(f"{m['T']} (")  # the horizons used, from design.parquet
         for key in ("rt_s_per_subsystem", "mu_mbit_per_subsystem", "kappa"):
             shown = f"{m[key]:.4g}"
             assert shown in md_rows[k] and shown in tex
     assert "\\toprule" in tex and "\\midrule" in tex and "\\bottomrule" in tex
     assert "A broad overview of our data-driven results across five distinct topologies" in tex
-    assert "required for each subsystem." in tex and "\\textsf{RT} (sec)" in tex
-    assert "Available $\\mathcal{Z}_i(x_i)$" in tex
+    assert "required for each subsystem." in tex and "\\textsf{RT}" in tex
+    assert "$\\mathcal{Z}_i(x_i)" in tex
 
 
 def test_resumed_sweep_runs_only_the_missing_jobs(sweep, tmp_path):

@@ -22,10 +22,11 @@ maintained library, chosen with ``writer``:
 
 ``foxglove`` (the default)
     ``foxglove-sdk``'s MCAP writer (Rust ``mcap`` crate). Measured on this project's message mix
-    (10 representatives, n = 2, m = 1, pre-encoded JSON): 0.21 s for 55,000 messages and 1.3 s
-    for 550,000, against 0.75 s and 4.8 s for ``mcap.writer.Writer``
-    (``experiments/bench_logging.py --writers``): the per-message cost is a Python call into
-    Rust instead of Python record building, so it is the one that keeps logging within budget.
+    (10 representatives, n = 2, m = 1, pre-encoded; ``experiments/bench_logging.py --writers``):
+    0.066 s (JSON) / 0.048 s (CDR) for 55,000 messages and 0.68 s / 0.49 s for 550,000, against
+    0.24 s / 0.25 s and 2.4 s / 2.1 s for ``mcap.writer.Writer``: a message costs one Python call
+    into Rust (about 1.2 us) instead of Python record building, which is what keeps logging
+    within budget at the default decimation.
 ``mcap``
     the pure-Python ``mcap`` package's :class:`mcap.writer.Writer` (no binary wheel needed;
     zstd at its default level). Used automatically, with a warning, when ``foxglove-sdk`` is not
