@@ -24,12 +24,16 @@ def smoke_design():
     return cfg, run(cfg)
 
 
-def test_files_hold_exactly_the_simulated_arrays(smoke_design, tmp_path):
+@pytest.mark.parametrize("encoding", ["json", "cdr"])
+def test_files_hold_exactly_the_simulated_arrays(smoke_design, tmp_path, encoding):
+    """Every MCAP message decodes with its own schema (JSON validated against it, CDR through
+    mcap-ros2-support, the simulator's real aggregate names) and equals what was simulated."""
     cfg, res = smoke_design
     sim_cfg = compose(SMOKE).sim
     collector = ChunkCollector()
     table = design_table(res.block, res.certificate)
-    with make_recorder({"kind": "all"}, out_dir=tmp_path, run_id="e2e", config={}) as rec:
+    logger = {"kind": "all", "mcap": {"encoding": encoding}}
+    with make_recorder(logger, out_dir=tmp_path, run_id="e2e", config={}) as rec:
         rec.log_design(table, network_summary(res.network, res.certificate))
         simulate_from_config(
             res.network, res.block, res.certificate, sim_cfg, seed=0, callbacks=[collector, rec]
@@ -50,6 +54,12 @@ def test_files_hold_exactly_the_simulated_arrays(smoke_design, tmp_path):
             assert np.array_equal(
                 rrd_scalars(frames[f"/{sc}/subsystem/{i}/sigma"]), tr.sigma[:, r, :]
             )
+        summary = by[f"/{sc}/network/summary"]
+        assert np.array_equal([d["t"] for d in summary], tr.t)
+        assert len(summary) == len(tr.t) and tr.aggregates
+        for key, values in tr.aggregates.items():  # the original names, also through CDR
+            got = np.array([np.nan if d[key] is None else d[key] for d in summary])
+            assert np.array_equal(got, values, equal_nan=True), key
     design = by[DESIGN_TOPIC]
     for key in ("alpha1", "rho", "Theta"):
         assert np.array_equal([d[key] for d in design], res.block.scalars[key])
