@@ -40,7 +40,7 @@ def test_files_hold_exactly_the_simulated_arrays(smoke_design, tmp_path, encodin
         )
     by = _mcap_by_topic(tmp_path / "run.mcap")
     frames = read_rrd(tmp_path / "run.rrd")
-    assert collector.scenarios == ["iss_only", "ism"]
+    assert sorted(collector.scenarios) == ["ism", "iss_only"]  # parallel scenarios: any order
     for sc in collector.scenarios:
         tr = collector.trajectory(sc)
         for r, i in enumerate(tr.index):
