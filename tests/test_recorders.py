@@ -336,6 +336,30 @@ def test_mcap_nonfinite_values_are_json_null(tmp_path):
     assert all(isinstance(v, int | float) for r in rows[4:] for v in r.values())
 
 
+def test_mcap_writer_falls_back_to_the_mcap_package(tmp_path, monkeypatch):
+    """Without foxglove-sdk the pure-Python mcap Writer writes the same messages."""
+    import contextlib
+    import sys
+
+    chunks = _stream()[:4]
+    paths = {}
+    for writer in ("foxglove", "fallback"):
+        expect = contextlib.nullcontext()
+        if writer == "fallback":
+            monkeypatch.setitem(sys.modules, "foxglove", None)  # import foxglove -> ImportError
+            expect = pytest.warns(RuntimeWarning, match="foxglove-sdk not importable")
+        path = tmp_path / f"{writer}.mcap"
+        with expect:
+            rec = McapRecorder(path, threaded=False)
+        assert rec.writer == ("mcap" if writer == "fallback" else "foxglove")
+        for c in chunks:
+            rec.log_chunk(c)
+        rec.close()
+        paths[writer] = path
+    a, b = (_mcap_by_topic(p) for p in paths.values())
+    assert a == b
+
+
 def _messages_in_chunks_before(path: Path, cut: int) -> int:
     """Number of messages in the chunks of ``path`` that end at or before byte ``cut``."""
     from mcap.data_stream import ReadDataStream
