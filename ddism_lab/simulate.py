@@ -1587,12 +1587,28 @@ def sigma_band(network: Network, block: Any, *, control_period: float) -> np.nda
     ndarray, shape (N,)
     """
     arr = _design_arrays(network, block, "ism")
-    CB = np.einsum("imn,ink->imk", arr["C"], arr["B_hat"])
-    return (
-        control_period
-        * np.linalg.norm(CB, 2, axis=(1, 2))
-        * (arr["Theta"] + network.plant.gamma_bound)
+    return sigma_band_of(
+        arr["C"], arr["B_hat"], arr["Theta"], network.plant.gamma_bound, control_period
     )
+
+
+def sigma_band_of(
+    C: np.ndarray, B_hat: np.ndarray, Theta: np.ndarray, gamma_bound: float, control_period: float
+) -> np.ndarray:
+    """:func:`sigma_band` from the design's arrays: ``h |C_i B_i| (Theta_i + Gamma_i)``.
+
+    ``C`` (N, m, n), ``B_hat`` (N, n, m), ``Theta`` (N,); used by the recorders, which hold the
+    design table but not the network.
+
+    Examples
+    --------
+    >>> eps = sigma_band_of(np.ones((1, 1, 2)), np.full((1, 2, 1), 0.5), np.array([20.1]), 20.0, 1e-4)
+    >>> round(float(eps[0]), 6)
+    0.00401
+    """
+    CB = np.einsum("imn,ink->imk", np.asarray(C, float), np.asarray(B_hat, float))
+    norm = np.linalg.norm(CB, 2, axis=(1, 2))
+    return control_period * norm * (np.asarray(Theta, float) + gamma_bound)
 
 
 def _l1_gain(A: np.ndarray, M: np.ndarray) -> np.ndarray:
@@ -2231,8 +2247,12 @@ def simulate(
         V = chunk_.aggregates["V"]
         if k == 0 and n_rec:
             V0 = float(V[0])
+        if ism:  # the guarantees beside the signals, for the recorders (README "Viewing logs")
+            chunk_.aggregates["sigma_band"] = np.full(n_rec, band)
+        if have_kappa:
+            chunk_.aggregates["clf_bound"] = V0 * np.exp(-kap * chunk_.t) + floor
         if have_kappa and n_rec:
-            bound = V0 * np.exp(-kap * chunk_.t) + floor
+            bound = chunk_.aggregates["clf_bound"]
             with np.errstate(invalid="ignore", divide="ignore"):
                 ratio = V / bound
             clf_ratio = max(clf_ratio, float(np.nanmax(ratio)) if np.isfinite(ratio).any() else 0)

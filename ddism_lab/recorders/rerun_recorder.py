@@ -8,23 +8,38 @@ Recording: application id ``ddism_lab``, recording id = the run's id. Timelines:
 
 Entities::
 
-    /{scenario}/subsystem/{i}/state   Scalars, one series per state component (x1, x2, ...)
-    /{scenario}/subsystem/{i}/sigma   Scalars, the sliding variable
-    /{scenario}/subsystem/{i}/input   Scalars, the applied input
-    /{scenario}/network/{name}        Scalars, every aggregate (V, norm_x, max_abs_sigma, ...)
-    /{scenario}/network/log10_V       Scalars, log10 V (Rerun's plots have no log axis)
-    /design/{alpha1,alpha2,rho,Xi,Theta,kappa_i,mu_i,verified}   Scalars over ``subsystem``
-    /design/status                    TextLog over ``subsystem``
-    /design/bars/{alpha1,rho,Xi}      BarChart (static), for the design view
-    /design/network                   TextDocument (static): the network summary
-    /topology                         GraphNodes + GraphEdges (static); a sample if large
-    /run/config                       TextDocument (static): the composed config
+    /{scenario}/subsystem/{i}/state       Scalars, one series per state component (x1, x2, ...)
+    /{scenario}/subsystem/{i}/sigma       Scalars, the sliding variable
+    /{scenario}/subsystem/{i}/sigma_band  Scalars +eps_i, -eps_i (ISM scenarios; the band)
+    /{scenario}/subsystem/{i}/input       Scalars, the applied input
+    /{scenario}/network/{name}            Scalars, every aggregate the simulator streams (V,
+                                          norm_x, max_abs_sigma, ..., sigma_band, clf_bound)
+    /{scenario}/network/log10_V           log10 V (Rerun's plots have no log axis)
+    /{scenario}/network/log10_clf_bound   log10(V(0) e^{-kappa t} + V_floor) (the CLF test)
+    /{scenario}/network/sigma_ratio       max|sigma| / sigma_band (<= 1 inside the band)
+    /{scenario}/network/ratio_limit       the constant 1
+    /design/{alpha1,alpha2,rho,Xi,Theta,kappa_i,mu_i,K_norm,sigma_band,verified}
+                                          Scalars over ``subsystem``
+    /design/{Xi_max,zero}                 the small-gain margin max_j Xi_j and 0 over ``subsystem``
+    /design/status                        TextLog over ``subsystem``
+    /design/hist/{alpha1,rho,Xi,K_norm,Theta}  BarChart (static): distributions
+    /design/bars/{alpha1,rho,Xi}          BarChart (static): per-subsystem values
+    /design/summary                       TextDocument (static): certificate, margin, statistics
+    /topology, /topology/note             GraphNodes + GraphEdges with positions, sampling note
+    /run/config                           TextDocument (static): the composed config
+
+The band ``eps_i = h |C_i B_i| (Theta_i + Gamma_i)`` of each representative is
+:func:`ddism_lab.simulate.sigma_band_of` of its design row (``h`` from ``sim.dt`` /
+``sim.control_period``, ``Gamma`` = ``plant.gamma_bound`` of the composed config); without a
+config it is the simulator's network band (the ``sigma_band`` aggregate, the figures' line).
+The CLF bound is the simulator's ``clf_bound`` aggregate (``V(0) e^{-kappa t} + V_floor``, the
+series ``clf_bound_ok`` is tested against).
 
 Samples are sent with ``send_columns`` (columnar), in blocks of whole simulated seconds once at
 least ``flush_rows`` samples or ``flush_seconds`` of simulated time are buffered, and at ``close``
 (every send costs ~0.5 ms whatever its size, so few large sends keep logging cheap). The default
-blueprint lays out, per scenario, the states, sigma, inputs and log10 V like the paper's figures,
-with a second tab for the design and the topology.
+blueprint (:func:`ddism_lab.recorders.rerun_layout.default_blueprint`) lays out one column per
+scenario in the configured order, and a Design tab.
 """
 
 from __future__ import annotations
@@ -46,16 +61,29 @@ from ddism_lab.recorders.factory import (
     summary_scalars,
     time_ns,
 )
+from ddism_lab.recorders.rerun_layout import (
+    BAND_COLOR,
+    BOUND_COLOR,
+    HISTOGRAMS,
+    STEP,
+    SUBSYSTEM,
+    TIME,
+    ScenarioLayout,
+    default_blueprint,
+    design_summary,
+    histogram,
+    rep_colors,
+    topology_layout,
+)
 
-__all__ = ["RerunRecorder", "APP_ID", "DESIGN_SCALARS", "BAR_CHARTS"]
+__all__ = ["RerunRecorder", "APP_ID", "DESIGN_SCALARS", "BAR_CHARTS", "default_blueprint"]
 
 APP_ID = "ddism_lab"
-TIME = "sim_time"
-STEP = "step"
-SUBSYSTEM = "subsystem"
 #: Design columns logged as scalars over the ``subsystem`` timeline (when present).
-DESIGN_SCALARS = ("alpha1", "alpha2", "rho", "Xi", "Theta", "kappa_i", "mu_i")
-#: Design columns also drawn as bar charts.
+DESIGN_SCALARS = (
+    "alpha1", "alpha2", "rho", "Xi", "Theta", "kappa_i", "mu_i", "K_norm", "sigma_band",
+)  # fmt: skip
+#: Design columns also drawn as per-subsystem bar charts.
 BAR_CHARTS = ("alpha1", "rho", "Xi")
 
 
@@ -129,6 +157,15 @@ class RerunRecorder:
         self._scenarios: dict[str, list[int]] = {}
         self._series_named: set[str] = set()
         self._design_keys: list[str] = []
+        self._hists: list[str] = []
+        self._has_topology = False
+        self._facts: dict[str, Any] = {}
+        self._band: dict[int, float] = {}
+        controllers, self._h, self._gamma = _scenario_settings(config)
+        self._configured = {name: k for k, name in enumerate(controllers)}
+        self._layouts: dict[str, ScenarioLayout] = {
+            name: ScenarioLayout(name, ctrl) for name, ctrl in controllers.items()
+        }
         if recording is not None:
             self._rec = recording
         else:
@@ -160,7 +197,7 @@ class RerunRecorder:
 
     # -- Recorder protocol
     def log_design(self, table: Any, network_summary: Mapping | None) -> None:
-        """Design scalars over the ``subsystem`` timeline, bar charts, summary and topology."""
+        """Design scalars over ``subsystem``, distributions, the summary text and the topology."""
         import rerun as rr
 
         self._check_open()
@@ -168,19 +205,42 @@ class RerunRecorder:
         idx = np.asarray(cols["i"], dtype=np.int64)
         order = np.argsort(idx, kind="stable")
         idx = idx[order]
+        cols = {k: np.asarray(v)[order] for k, v in cols.items()}
+        mats = _matrix_columns(table, ("K", "C", "B_hat"))
+        mats = {k: v[order] for k, v in mats.items() if len(v) == len(order)}
+        if "K" in mats:
+            cols["K_norm"] = np.linalg.norm(mats["K"], 2, axis=(1, 2))
+        band = self._band_of(cols, mats)
+        if band is not None:
+            cols["sigma_band"] = band
+            self._band = dict(zip(idx.tolist(), band.tolist(), strict=True))
         timeline = [rr.TimeColumn(SUBSYSTEM, sequence=idx)]
         keys = [k for k in DESIGN_SCALARS if k in cols]
         if "verified" in cols:
             keys.append("verified")
         for k in keys:
-            vals = np.asarray(cols[k], dtype=np.float64)[order]
+            vals = np.asarray(cols[k], dtype=np.float64)
             if len(vals):
                 self._rec.send_columns(
                     f"/design/{k}", indexes=timeline, columns=rr.Scalars.columns(scalars=vals)
                 )
-                self._rec.log(f"/design/{k}", rr.SeriesPoints(names=[k]), static=True)
+                self._rec.log(f"/design/{k}", rr.SeriesLines(names=[k]), static=True)
+        if "Xi" in cols and len(idx):  # the small-gain margin against 0, beside Xi_j
+            xi = np.asarray(cols["Xi"], dtype=np.float64)
+            max_xi = float(np.nanmax(xi)) if np.isfinite(xi).any() else float("nan")
+            for name, val, color in (("Xi_max", max_xi, BOUND_COLOR), ("zero", 0.0, BAND_COLOR)):
+                self._rec.send_columns(
+                    f"/design/{name}",
+                    indexes=[rr.TimeColumn(SUBSYSTEM, sequence=idx[[0, -1]])],
+                    columns=rr.Scalars.columns(scalars=np.full(2, val)),
+                )
+                label = "max_j Xi_j (margin)" if name == "Xi_max" else "0"
+                self._rec.log(
+                    f"/design/{name}", rr.SeriesLines(names=[label], colors=[color]), static=True
+                )
+                keys.append(name)
         if "status" in cols and len(idx):
-            status = np.asarray(cols["status"]).astype(str)[order]
+            status = np.asarray(cols["status"]).astype(str)
             ok = np.isin(status, ["ok", "certified", "OK"])
             self._rec.send_columns(
                 "/design/status",
@@ -189,25 +249,33 @@ class RerunRecorder:
                     text=status.tolist(), level=np.where(ok, "INFO", "WARN").tolist()
                 ),
             )
-        for k in BAR_CHARTS:
+        for k in BAR_CHARTS:  # per-subsystem bars (read_rrd users; not in the default layout)
             if k in cols and len(idx):
-                vals = np.nan_to_num(np.asarray(cols[k], dtype=np.float64)[order], nan=0.0)
+                vals = np.nan_to_num(np.asarray(cols[k], dtype=np.float64), nan=0.0)
                 self._rec.log(
                     f"/design/bars/{k}",
                     rr.BarChart(vals, abscissa=idx.astype(np.float64)),
                     static=True,
                 )
-        self._design_keys = keys
-        summary = summary_scalars(network_summary)
-        if summary:
-            lines = ["| quantity | value |", "|---|---|"]
-            lines += [f"| {k} | {v} |" for k, v in summary.items()]
-            self._rec.log(
-                "/design/network",
-                rr.TextDocument("\n".join(lines), media_type="text/markdown"),
-                static=True,
-            )
-        self._log_topology(network_summary, cols)
+        hists = []
+        for k, _title in HISTOGRAMS:
+            if k in cols and len(idx):
+                counts, centres, width = histogram(np.asarray(cols[k], dtype=np.float64))
+                if len(counts):
+                    self._rec.log(
+                        f"/design/hist/{k}",
+                        rr.BarChart(counts, abscissa=centres, widths=np.full(len(counts), width)),
+                        static=True,
+                    )
+                    hists.append(k)
+        self._design_keys, self._hists = keys, hists
+        note = self._log_topology(network_summary, cols)
+        text, self._facts = design_summary(
+            cols, summary_scalars(network_summary), topology_note=note
+        )
+        self._rec.log(
+            "/design/summary", rr.TextDocument(text, media_type="text/markdown"), static=True
+        )
         if self._blueprint:
             self._send_blueprint()
 
@@ -278,16 +346,24 @@ class RerunRecorder:
             )
         sc = c.scenario
         index = [int(i) for i in c.index]
+        lay = self._layouts.setdefault(sc, ScenarioLayout(sc))
         new_scenario = sc not in self._scenarios
         known = self._scenarios.setdefault(sc, [])
         added = [i for i in index if i not in known]
         known.extend(added)
+        lay.index = list(known)
+        aggs = dict(c.aggregates)
+        net_band = aggs.get("sigma_band")
+        has_band = net_band is not None and bool(np.nanmax(net_band, initial=0.0) > 0)
+        changed = has_band != lay.has_band or ("clf_bound" in aggs) != lay.has_bound
+        lay.has_band, lay.has_bound = has_band, "clf_bound" in aggs
         times = [
             rr.TimeColumn(TIME, duration=time_ns(c.t).astype("timedelta64[ns]")),
             rr.TimeColumn(STEP, sequence=np.asarray(c.step, dtype=np.int64)),
         ]
         for r, i in enumerate(index):
             base = f"/{sc}/subsystem/{i}"
+            k = known.index(i)
             for name, arr, label in (
                 ("state", c.x, "x"),
                 ("sigma", c.sigma, "sigma"),
@@ -301,12 +377,43 @@ class RerunRecorder:
                     self._series_named.add(ent)
                     width = arr.shape[2]
                     names = [f"{label}{j + 1}[{i}]" for j in range(width)]
-                    self._rec.log(ent, rr.SeriesLines(names=names), static=True)
-        aggs = dict(c.aggregates)
-        if "V" in aggs:
-            v = np.asarray(aggs["V"], dtype=np.float64)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                aggs["log10_V"] = np.where(v > 0, np.log10(np.where(v > 0, v, 1.0)), np.nan)
+                    self._rec.log(
+                        ent, rr.SeriesLines(names=names, colors=rep_colors(k, width)), static=True
+                    )
+            if has_band:
+                eps = self._band.get(i, float(np.nanmax(net_band)))
+                ent = f"{base}/sigma_band"
+                self._rec.send_columns(
+                    ent,
+                    indexes=times,
+                    columns=rr.Scalars.columns(scalars=np.outer(np.ones(K), [eps, -eps])),
+                )
+                if ent not in self._series_named:
+                    self._series_named.add(ent)
+                    self._rec.log(
+                        ent,
+                        rr.SeriesLines(
+                            names=[f"+eps[{i}]", f"-eps[{i}]"],
+                            colors=[BAND_COLOR, BAND_COLOR],
+                            widths=[1.0, 1.0],
+                        ),
+                        static=True,
+                    )
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for src, dst in (("V", "log10_V"), ("clf_bound", "log10_clf_bound")):
+                if src in aggs:
+                    v = np.asarray(aggs[src], dtype=np.float64)
+                    aggs[dst] = np.where(v > 0, np.log10(np.where(v > 0, v, 1.0)), np.nan)
+            if has_band and "max_abs_sigma" in aggs:
+                aggs["sigma_ratio"] = np.asarray(aggs["max_abs_sigma"], float) / net_band
+                aggs["ratio_limit"] = np.ones(K)
+        style = {
+            "log10_clf_bound": ("log10(V(0) e^(-kappa t) + V_floor)", BOUND_COLOR),
+            "clf_bound": ("V(0) e^(-kappa t) + V_floor", BOUND_COLOR),
+            "sigma_ratio": ("max|sigma| / band", None),
+            "ratio_limit": ("1 (band edge)", BOUND_COLOR),
+            "sigma_band": ("band (max_i eps_i)", BAND_COLOR),
+        }
         for name, vals in aggs.items():
             ent = f"/{sc}/network/{name}"
             self._rec.send_columns(
@@ -316,116 +423,138 @@ class RerunRecorder:
             )
             if ent not in self._series_named:
                 self._series_named.add(ent)
-                self._rec.log(ent, rr.SeriesLines(names=[name]), static=True)
-        if self._blueprint and (new_scenario or added):
+                label, color = style.get(name, (name, None))
+                self._rec.log(
+                    ent,
+                    rr.SeriesLines(names=[label], colors=[color] if color else None),
+                    static=True,
+                )
+        if self._blueprint and (new_scenario or added or changed):
             self._send_blueprint()
 
-    def _log_topology(self, summary: Mapping | None, cols: dict[str, np.ndarray]) -> None:
+    def _log_topology(self, summary: Mapping | None, cols: dict[str, np.ndarray]) -> str:
+        """Draw the topology with positions that fit it; returns the sampling note."""
         import rerun as rr
 
         edges = edge_arrays(summary)
         n_total = int((summary or {}).get("n_subsystems") or len(cols.get("i", [])) or 0)
         if edges is None and n_total == 0:
-            return
-        if edges is None:
-            rec = snd = np.zeros(0, dtype=np.int64)
-        else:
-            rec, snd, _ = edges
-        if n_total and n_total <= self._max_nodes:
-            nodes = np.arange(n_total)
-        else:
-            involved = np.unique(np.concatenate([snd, rec]))
-            nodes = (
-                involved[: self._max_nodes]
-                if len(involved)
-                else np.arange(min(n_total, self._max_nodes))
-            )
-        keep = np.isin(rec, nodes) & np.isin(snd, nodes)
-        rec, snd = rec[keep][: self._max_edges], snd[keep][: self._max_edges]
-        ids = [str(int(i)) for i in nodes]
-        sampled = len(nodes) < n_total or (edges is not None and keep.sum() > len(rec))
+            self._has_topology = False
+            return ""
+        rec, snd = (edges[0], edges[1]) if edges is not None else (np.zeros(0, int),) * 2
+        d = topology_layout(
+            str((summary or {}).get("name", "")),
+            str((summary or {}).get("kind", "")),
+            n_total,
+            rec,
+            snd,
+            max_nodes=self._max_nodes,
+            max_edges=self._max_edges,
+        )
+        ids = [str(int(i)) for i in d.nodes]
         self._rec.log(
             "/topology",
-            rr.GraphNodes(ids, labels=ids),
+            rr.GraphNodes(
+                ids,
+                labels=ids,
+                positions=d.positions,
+                show_labels=len(ids) <= 60,
+                radii=np.full(len(ids), 4.0 if len(ids) > 60 else 8.0),
+            ),
             rr.GraphEdges(
-                [(str(int(s)), str(int(r))) for s, r in zip(snd, rec, strict=True)],
-                graph_type="directed",
+                [(str(int(s)), str(int(r))) for s, r in zip(d.senders, d.receivers, strict=True)],
+                graph_type="directed" if d.directed else "undirected",
             ),
             static=True,
         )
-        if sampled:
-            self._rec.log(
-                "/topology/note",
-                rr.TextDocument(
-                    f"Sample: {len(nodes)} of {n_total} subsystems, {len(rec)} edges drawn."
-                ),
-                static=True,
-            )
+        self._rec.log("/topology/note", rr.TextDocument(d.note), static=True)
+        self._has_topology = True
+        return d.note
 
     def _send_blueprint(self) -> None:
         self._rec.send_blueprint(
-            default_blueprint(self._scenarios, self._design_keys), make_active=True
+            default_blueprint(
+                self._ordered_scenarios(),
+                design_keys=self._design_keys,
+                histograms=self._hists,
+                topology=self._has_topology,
+            ),
+            make_active=True,
         )
 
+    def _ordered_scenarios(self) -> list[ScenarioLayout]:
+        """Configured scenarios first (in ``sim.scenarios`` order), then any others as seen."""
+        known = [s for s in self._layouts.values() if s.index or s.name in self._configured]
+        return sorted(known, key=lambda s: self._configured.get(s.name, len(self._configured)))
 
-def default_blueprint(scenarios: Mapping[str, list[int]], design_keys: list[str] | None = None):
-    """The default layout: one column per scenario (states, sigma, inputs, log10 V, |x| and
-    max|sigma|) like the paper's figures, and a design tab (bar charts, topology, summary).
+    def _band_of(self, cols: dict[str, np.ndarray], mats: dict[str, np.ndarray]):
+        """``eps_i`` of every subsystem (``ddism_lab.simulate.sigma_band_of``), or None."""
+        if self._h is None or self._gamma is None or "Theta" not in cols:
+            return None
+        if "C" not in mats or "B_hat" not in mats:
+            return None
+        from ddism_lab.simulate import sigma_band_of
 
-    Parameters
-    ----------
-    scenarios : mapping of scenario -> representative indices
-    design_keys : list of str, optional
-        Design scalars that exist (unused keys are simply empty views).
-
-    Returns
-    -------
-    rerun.blueprint.Blueprint
-    """
-    import rerun.blueprint as rrb
-
-    columns = []
-    for sc, index in scenarios.items():
-
-        def view(kind: str, title: str, sc: str = sc, index: list[int] = index):
-            return rrb.TimeSeriesView(
-                origin=f"/{sc}",
-                contents=[f"+ /{sc}/subsystem/{i}/{kind}" for i in index] or [f"+ /{sc}/**"],
-                name=f"{sc}: {title}",
+        with np.errstate(invalid="ignore"):
+            return sigma_band_of(
+                mats["C"], mats["B_hat"], np.asarray(cols["Theta"], float), self._gamma, self._h
             )
 
-        columns.append(
-            rrb.Vertical(
-                view("state", "states x_i"),
-                view("sigma", "sliding variables sigma_i"),
-                view("input", "inputs u_i"),
-                rrb.TimeSeriesView(
-                    origin=f"/{sc}/network",
-                    contents=[f"+ /{sc}/network/log10_V"],
-                    name=f"{sc}: log10 V (network CLF)",
-                ),
-                rrb.TimeSeriesView(
-                    origin=f"/{sc}/network",
-                    contents=[f"+ /{sc}/network/norm_x", f"+ /{sc}/network/max_abs_sigma"],
-                    name=f"{sc}: |x| and max|sigma|",
-                ),
-                name=sc,
-            )
-        )
-    sim = rrb.Horizontal(*columns, name="Simulation") if columns else None
-    design_views: list = [
-        rrb.BarChartView(origin=f"/design/bars/{k}", name=f"{k} per subsystem") for k in BAR_CHARTS
-    ]
-    design_views.append(rrb.GraphView(origin="/topology", name="topology"))
-    design_views.append(rrb.TextDocumentView(origin="/design/network", name="network"))
-    if design_keys:
-        design_views.append(
-            rrb.TimeSeriesView(
-                origin="/design",
-                contents=[f"+ /design/{k}" for k in design_keys],
-                name="design over subsystem index (timeline 'subsystem')",
-            )
-        )
-    design = rrb.Grid(*design_views, name="Design")
-    tabs = rrb.Tabs(*([sim] if sim is not None else []), design)
-    return rrb.Blueprint(tabs, rrb.TimePanel(timeline=TIME), collapse_panels=False)
+
+def _matrix_columns(table: Any, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Matrix-valued design columns (``K``, ``C``, ``B_hat``) as (N, rows, cols) arrays."""
+    out: dict[str, np.ndarray] = {}
+    if table is None:
+        return out
+    try:
+        import pyarrow as pa
+    except ImportError:  # pragma: no cover
+        pa = None
+    for name in names:
+        try:
+            if pa is not None and isinstance(table, pa.Table | pa.RecordBatch):
+                if name not in table.column_names:
+                    continue
+                col = table.column(name)
+                if isinstance(col, pa.ChunkedArray):
+                    col = col.combine_chunks()
+                shape = [len(col)]
+                while pa.types.is_fixed_size_list(col.type):
+                    shape.append(col.type.list_size)
+                    col = col.flatten()
+                arr = np.asarray(col.to_numpy(zero_copy_only=False), float).reshape(shape)
+            else:
+                if name not in table:
+                    continue
+                arr = np.asarray([np.asarray(v, float) for v in table[name]], float)
+        except (ValueError, TypeError, KeyError):
+            continue
+        if arr.ndim == 2:
+            arr = arr[:, None, :]
+        if arr.ndim == 3:
+            out[name] = arr
+    return out
+
+
+def _scenario_settings(config: Mapping | None) -> tuple[dict[str, str], float | None, float | None]:
+    """Configured scenario order and controllers, the control period h and plant.gamma_bound."""
+    cfg = dict(config or {})
+    sim = cfg.get("sim") or {}
+    order: dict[str, str] = {}
+    h = gamma = None
+    try:
+        from ddism_lab.simulate import SimSettings
+
+        s = SimSettings.from_config(sim)
+        order = {sc.name: sc.controller for sc in s.scenarios}
+        h = s.control_every * s.dt
+    except Exception:  # noqa: BLE001 - a recorder draws what it can; the simulator validates
+        for sc in sim.get("scenarios") or []:
+            if isinstance(sc, Mapping) and sc.get("name"):
+                order[str(sc["name"])] = str(sc.get("controller", sc["name"]))
+    g = (cfg.get("plant") or {}).get("gamma_bound")
+    try:
+        gamma = float(g) if g is not None else None
+    except (TypeError, ValueError):
+        gamma = None
+    return order, h, gamma
