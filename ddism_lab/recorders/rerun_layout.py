@@ -32,6 +32,7 @@ __all__ = [
     "SUBSYSTEM",
     "SCALE_GROUPS",
     "HISTOGRAMS",
+    "BAR_GROUPS",
     "ScenarioLayout",
     "default_blueprint",
     "topology_layout",
@@ -39,6 +40,8 @@ __all__ = [
     "histogram",
     "fmt4",
     "rep_colors",
+    "layout_of_recording",
+    "view_bounds",
 ]
 
 TIME = "sim_time"
@@ -51,13 +54,20 @@ SCALE_GROUPS = (
     ("Xi_j, its max (margin) and 0", ("Xi", "Xi_max", "zero")),
     ("rho (O(1e-4))", ("rho",)),
 )
+#: Per-subsystem bar charts of the Design tab, grouped by scale (title, columns).
+BAR_GROUPS = (
+    ("alpha2 and Theta_i", ("alpha2", "Theta")),
+    ("alpha1", ("alpha1",)),
+    ("rho", ("rho",)),
+    ("Xi_j (all < 0; the bar nearest 0 is the margin)", ("Xi",)),
+)
 #: Distributions drawn as histograms (design column, title).
 HISTOGRAMS = (
-    ("alpha1", "alpha1 (CLF lower bound)"),
-    ("rho", "rho (coupling gain)"),
-    ("Xi", "Xi_j (small gain: all < 0)"),
-    ("K_norm", "|K_i| (controller gain)"),
-    ("Theta", "Theta_i (ISM gain)"),
+    ("alpha1", "alpha1"),
+    ("rho", "rho"),
+    ("Xi", "Xi_j, up to 0"),
+    ("K_norm", "|K_i|"),
+    ("Theta", "Theta_i"),
 )
 _PALETTE = (
     (31, 119, 180),
@@ -114,6 +124,8 @@ class ScenarioLayout:
     index: list[int] = field(default_factory=list)
     has_band: bool = False
     has_bound: bool = False
+    band: float = 0.0
+    max_ratio: float = float("nan")
 
 
 # ------------------------------------------------------------------------------ blueprint
@@ -122,7 +134,10 @@ def default_blueprint(
     *,
     design_keys: Sequence[str] = (),
     histograms: Sequence[str] = (),
+    bars: Sequence[str] = (),
     topology: bool = True,
+    topology_bounds: Sequence[float] | None = None,
+    active_tab: int | str = 0,
 ):
     """The default layout (see the module docstring).
 
@@ -134,8 +149,14 @@ def default_blueprint(
         Per-subsystem series logged under ``/design/{key}`` on the ``subsystem`` timeline.
     histograms : sequence of str
         Distributions logged under ``/design/hist/{key}``.
+    bars : sequence of str
+        Per-subsystem bar charts logged under ``/design/bars/{key}``.
     topology : bool
         Whether ``/topology`` was logged.
+    topology_bounds : (xmin, xmax, ymin, ymax), optional
+        What the topology view shows (the drawn positions and a margin).
+    active_tab : int or str
+        The tab shown first (``"Simulation"`` / ``"Design"`` or an index).
 
     Returns
     -------
@@ -145,7 +166,7 @@ def default_blueprint(
 
     hidden = rrb.PlotLegend(visible=False)
     columns = []
-    for k, sc in enumerate(scenarios):
+    for sc in scenarios:
         name = sc.name
         reps = list(sc.index)
 
@@ -156,23 +177,26 @@ def default_blueprint(
             rrb.TimeSeriesView(
                 origin=f"/{name}",
                 contents=reps_of("state") or [f"+ /{name}/subsystem/**"],
-                name=f"{name}: states x_i (representatives {_short(reps)})",
-                # the representatives are labelled once: in the first column's states panel
-                plot_legend=rrb.PlotLegend(rrb.Corner2D.RightTop, visible=k == 0),
-            )
-        ]
-        sigma_contents = reps_of("sigma") + (reps_of("sigma_band") if sc.has_band else [])
-        band_title = (
-            " and band +-eps_i = h|C_i B_i|(Theta_i + Gamma_i) (grey)" if sc.has_band else ""
-        )
-        views.append(
-            rrb.TimeSeriesView(
-                origin=f"/{name}",
-                contents=sigma_contents or [f"+ /{name}/subsystem/**"],
-                name=f"{name}: sliding variables sigma_i{band_title}",
+                # the representatives are named once, here; one colour per representative
+                # in every panel (lighter for x2, x3, ...), hover a curve for its name
+                name=f"{name}: states x_i of {_short(reps)} (colour = subsystem)",
                 plot_legend=hidden,
             )
-        )
+        ]
+        if sc.controller == "ism" or sc.has_band:  # without the ISM sigma is identically 0
+            band_title = ", band +-h|C_i B_i|(Theta_i+Gamma_i) (grey)" if sc.has_band else ""
+            # like the figures: zoom to +-2.2 eps when |sigma| stayed within 1.5 eps
+            zoom = sc.has_band and sc.band > 0 and sc.max_ratio <= 1.5
+            views.append(
+                rrb.TimeSeriesView(
+                    origin=f"/{name}",
+                    contents=(reps_of("sigma") + (reps_of("sigma_band") if sc.has_band else []))
+                    or [f"+ /{name}/subsystem/**"],
+                    name=f"{name}: sigma_i{band_title}",
+                    plot_legend=hidden,
+                    axis_y=rrb.ScalarAxis(range=(-2.2 * sc.band, 2.2 * sc.band)) if zoom else None,
+                )
+            )
         views.append(
             rrb.TimeSeriesView(
                 origin=f"/{name}",
@@ -185,7 +209,7 @@ def default_blueprint(
         v_title = f"{name}: log10 V (network CLF)"
         if sc.has_bound:
             v_contents.append(f"+ /{name}/network/log10_clf_bound")
-            v_title += " and log10(V(0) e^(-kappa t) + V_floor)"
+            v_title += ", CLF bound (red)"
         views.append(
             rrb.TimeSeriesView(
                 origin=f"/{name}/network",
@@ -215,13 +239,28 @@ def default_blueprint(
     tabs = []
     if columns:
         tabs.append(rrb.Horizontal(*columns, name="Simulation"))
-    tabs.append(_design_tab(design_keys, histograms, topology))
+    tabs.append(_design_tab(design_keys, histograms, bars, topology, topology_bounds))
+    index_tab = _index_tab(design_keys)
+    if index_tab is not None:
+        tabs.append(index_tab)
+    if isinstance(active_tab, str):
+        names = [t.name for t in tabs]
+        active_tab = names.index(active_tab) if active_tab in names else 0
     return rrb.Blueprint(
-        rrb.Tabs(*tabs, active_tab=0), rrb.TimePanel(timeline=TIME), collapse_panels=False
+        rrb.Tabs(*tabs, active_tab=min(int(active_tab), len(tabs) - 1)),
+        rrb.TimePanel(timeline=TIME, state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
     )
 
 
-def _design_tab(design_keys: Sequence[str], histograms: Sequence[str], topology: bool):
+def _design_tab(
+    design_keys: Sequence[str],
+    histograms: Sequence[str],
+    bars: Sequence[str],
+    topology: bool,
+    bounds: Sequence[float] | None,
+):
     import rerun.blueprint as rrb
     import rerun.blueprint.archetypes as rba
 
@@ -238,24 +277,33 @@ def _design_tab(design_keys: Sequence[str], histograms: Sequence[str], topology:
                 force_position=rba.ForcePosition(enabled=False),
                 force_center=rba.ForceCenter(enabled=False),
                 force_collision_radius=rba.ForceCollisionRadius(enabled=False),
+                visual_bounds=rrb.VisualBounds2D(
+                    x_range=[bounds[0], bounds[1]], y_range=[bounds[2], bounds[3]]
+                )
+                if bounds is not None
+                else None,
             )
         )
         left.append(rrb.TextDocumentView(origin="/topology/note", name="topology: drawn nodes"))
     hists = [
-        rrb.BarChartView(origin=f"/design/hist/{k}", name=f"distribution of {titles.get(k, k)}")
+        rrb.BarChartView(
+            origin=f"/design/hist/{k}",
+            name=f"histogram: {titles.get(k, k)}",
+            plot_legend=rrb.PlotLegend(visible=False),
+        )
         for k in histograms
     ]
-    present = set(design_keys)
-    series = []
-    for title, keys in SCALE_GROUPS:
-        have = [k for k in keys if k in present]
+    per = []
+    have_bars = set(bars)
+    for title, keys in BAR_GROUPS:
+        have = [k for k in keys if k in have_bars]
         if have:
-            series.append(
-                rrb.TimeSeriesView(
-                    origin="/design",
-                    contents=[f"+ /design/{k}" for k in have],
-                    name=f"{title} over subsystem (select timeline 'subsystem')",
-                    plot_legend=rrb.PlotLegend(rrb.Corner2D.RightTop, visible=True),
+            per.append(
+                rrb.BarChartView(
+                    origin="/design/bars",
+                    contents=[f"+ /design/bars/{k}" for k in have],
+                    name=f"{title} per subsystem",
+                    plot_legend=rrb.PlotLegend(rrb.Corner2D.RightBottom, visible=len(have) > 1),
                 )
             )
     table = rrb.DataframeView(
@@ -265,11 +313,33 @@ def _design_tab(design_keys: Sequence[str], histograms: Sequence[str], topology:
         name="per subsystem (timeline 'subsystem')",
         query=rba.DataframeQuery(timeline=SUBSYSTEM),
     )
-    cols = [rrb.Vertical(*left, row_shares=[3, 3, 1][: len(left)])]
+    cols = [rrb.Vertical(*left, row_shares=[5, 4, 1][: len(left)])]
     if hists:
         cols.append(rrb.Grid(*hists, grid_columns=2, name="distributions"))
-    cols.append(rrb.Vertical(table, *series, name="per subsystem"))
-    return rrb.Horizontal(*cols, name="Design")
+    cols.append(rrb.Vertical(table, *per, name="per subsystem"))
+    return rrb.Horizontal(*cols, name="Design", column_shares=[4, 4, 5][: len(cols)])
+
+
+def _index_tab(design_keys: Sequence[str]):
+    """Per-subsystem plots on the ``subsystem`` timeline, grouped by scale (zoom and hover)."""
+    import rerun.blueprint as rrb
+
+    present = set(design_keys)
+    series = []
+    for title, keys in SCALE_GROUPS:
+        have = [k for k in keys if k in present]
+        if have:
+            series.append(
+                rrb.TimeSeriesView(
+                    origin="/design",
+                    contents=[f"+ /design/{k}" for k in have],
+                    name=f"{title} over the subsystem index",
+                    plot_legend=rrb.PlotLegend(rrb.Corner2D.RightTop, visible=True),
+                )
+            )
+    if not series:
+        return None
+    return rrb.Grid(*series, grid_columns=2, name="Over subsystem (select timeline 'subsystem')")
 
 
 def _short(index: Sequence[int], limit: int = 6) -> str:
@@ -279,9 +349,71 @@ def _short(index: Sequence[int], limit: int = 6) -> str:
     return ", ".join(map(str, idx[:limit])) + f", ... ({len(idx)})"
 
 
+def layout_of_recording(
+    entities: Sequence[str], order: Sequence[str] = ()
+) -> tuple[list[ScenarioLayout], list[str], list[str], list[str], bool]:
+    """Rebuild :func:`default_blueprint`'s arguments from a recording's entity paths.
+
+    Used to render a saved recording with another active tab, and by the tests to compare the
+    file's blueprint with what its data support.
+
+    Parameters
+    ----------
+    entities : sequence of str
+        Entity paths of the recording.
+    order : sequence of str
+        Configured scenario order (others follow alphabetically).
+
+    Returns
+    -------
+    scenarios, design_keys, histograms, bars, topology
+
+    Examples
+    --------
+    >>> sc, keys, hists, bars, topo = layout_of_recording(
+    ...     ["/ism/subsystem/3/sigma", "/ism/subsystem/3/sigma_band", "/ism/network/clf_bound",
+    ...      "/design/rho", "/design/hist/rho", "/design/bars/rho", "/topology"])
+    >>> [(s.name, s.index, s.has_band, s.has_bound) for s in sc], keys, hists, bars, topo
+    ([('ism', [3], True, True)], ['rho'], ['rho'], ['rho'], True)
+    """
+    found: dict[str, ScenarioLayout] = {}
+    keys: list[str] = []
+    hists: list[str] = []
+    bars: list[str] = []
+    for e in entities:
+        parts = e.strip("/").split("/")
+        if parts[0] == "design" and len(parts) == 2 and parts[1] not in ("summary", "status"):
+            keys.append(parts[1])
+        elif parts[:2] == ["design", "hist"] and len(parts) == 3:
+            hists.append(parts[2])
+        elif parts[:2] == ["design", "bars"] and len(parts) == 3:
+            bars.append(parts[2])
+        elif len(parts) >= 3 and parts[1] in ("subsystem", "network") and parts[0] != "design":
+            lay = found.setdefault(parts[0], ScenarioLayout(parts[0]))
+            if parts[1] == "subsystem" and parts[2].isdigit() and int(parts[2]) not in lay.index:
+                lay.index.append(int(parts[2]))
+            lay.has_band |= parts[-1] == "sigma_band" and parts[1] == "subsystem"
+            lay.has_bound |= parts[-1] == "clf_bound"
+    for lay in found.values():
+        lay.index.sort()
+    rank = {n: k for k, n in enumerate(order)}
+    scen = sorted(found.values(), key=lambda s: (rank.get(s.name, len(rank)), s.name))
+    key_order = [k for _, ks in SCALE_GROUPS for k in ks] + ["K_norm", "sigma_band", "verified"]
+    keys = sorted(set(keys), key=lambda k: (key_order.index(k) if k in key_order else 99, k))
+    hist_order = [k for k, _ in HISTOGRAMS]
+    hists = sorted(set(hists), key=lambda k: (hist_order.index(k) if k in hist_order else 99, k))
+    bars = sorted(set(bars), key=lambda k: (key_order.index(k) if k in key_order else 99, k))
+    return scen, keys, hists, bars, "/topology" in entities
+
+
 # ------------------------------------------------------------------------------ design texts
-def histogram(values: np.ndarray, bins: int = 30) -> tuple[np.ndarray, np.ndarray, float]:
+def histogram(
+    values: np.ndarray, bins: int = 30, *, include: float | None = None
+) -> tuple[np.ndarray, np.ndarray, float]:
     """Counts and bin centres of the finite values; all-equal values give one bar.
+
+    ``include`` extends the range to that value (``0`` for ``Xi``: the gap between the bars and
+    0 is the small-gain margin).
 
     Returns
     -------
@@ -298,9 +430,14 @@ def histogram(values: np.ndarray, bins: int = 30) -> tuple[np.ndarray, np.ndarra
     if v.size == 0:
         return np.zeros(0), np.zeros(0), 1.0
     lo, hi = float(v.min()), float(v.max())
-    if not hi - lo > 1e-9 * max(abs(lo), abs(hi), 1e-300):
+    same = not hi - lo > 1e-6 * max(abs(lo), abs(hi), 1e-300)
+    if include is not None and not lo <= include <= hi:
+        lo, hi = min(lo, include), max(hi, include)
+    elif same:
         return np.array([float(v.size)]), np.array([lo]), max(abs(lo) * 0.05, 1e-12)
-    counts, edges = np.histogram(v, bins=min(bins, max(5, int(np.sqrt(v.size)))))
+    counts, edges = np.histogram(
+        v, bins=min(bins, max(5, int(np.sqrt(v.size)))) if not same else 20, range=(lo, hi)
+    )
     return counts.astype(float), 0.5 * (edges[1:] + edges[:-1]), float(edges[1] - edges[0])
 
 
@@ -504,6 +641,19 @@ def topology_layout(
         note = f"All {N} subsystems and {len(rec)} edges drawn ({lname}, {what})."
     del limit
     return TopologyDrawing(nodes, positions, snd, rec, directed, note, layout)
+
+
+def view_bounds(positions: np.ndarray | None, margin: float = 0.12) -> tuple | None:
+    """(xmin, xmax, ymin, ymax) of drawn positions plus a margin, or None.
+
+    >>> view_bounds(np.array([[0.0, 0.0], [10.0, 5.0]]))
+    (-1.2, 11.2, -1.2, 6.2)
+    """
+    if positions is None or len(positions) == 0:
+        return None
+    lo, hi = np.min(positions, axis=0), np.max(positions, axis=0)
+    pad = margin * float(max(hi - lo)) or 10.0
+    return tuple(round(float(v), 9) for v in (lo[0] - pad, hi[0] + pad, lo[1] - pad, hi[1] + pad))
 
 
 def _circle(k: int, spacing: float, frac: float = 1.0) -> np.ndarray:

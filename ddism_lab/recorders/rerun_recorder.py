@@ -74,6 +74,7 @@ from ddism_lab.recorders.rerun_layout import (
     histogram,
     rep_colors,
     topology_layout,
+    view_bounds,
 )
 
 __all__ = ["RerunRecorder", "APP_ID", "DESIGN_SCALARS", "BAR_CHARTS", "default_blueprint"]
@@ -84,7 +85,7 @@ DESIGN_SCALARS = (
     "alpha1", "alpha2", "rho", "Xi", "Theta", "kappa_i", "mu_i", "K_norm", "sigma_band",
 )  # fmt: skip
 #: Design columns also drawn as per-subsystem bar charts.
-BAR_CHARTS = ("alpha1", "rho", "Xi")
+BAR_CHARTS = ("alpha1", "alpha2", "Theta", "rho", "Xi")
 
 
 class RerunRecorder:
@@ -152,13 +153,18 @@ class RerunRecorder:
         self._flush_rows = int(flush_rows)
         self._ready: dict[str, list[SimChunk]] = {}
         self._blueprint = bool(blueprint)
+        # A file keeps the blueprint of the design (read if the run dies) and the final one; a
+        # live viewer also gets one whenever a scenario or representative appears.
+        self._live = bool(spawn or connect)
         self._max_nodes = int(max_graph_nodes)
         self._max_edges = int(max_graph_edges)
         self._scenarios: dict[str, list[int]] = {}
         self._series_named: set[str] = set()
         self._design_keys: list[str] = []
         self._hists: list[str] = []
+        self._bars: list[str] = []
         self._has_topology = False
+        self._topo_bounds: tuple | None = None
         self._facts: dict[str, Any] = {}
         self._band: dict[int, float] = {}
         controllers, self._h, self._gamma = _scenario_settings(config)
@@ -224,7 +230,6 @@ class RerunRecorder:
                 self._rec.send_columns(
                     f"/design/{k}", indexes=timeline, columns=rr.Scalars.columns(scalars=vals)
                 )
-                self._rec.log(f"/design/{k}", rr.SeriesLines(names=[k]), static=True)
         if "Xi" in cols and len(idx):  # the small-gain margin against 0, beside Xi_j
             xi = np.asarray(cols["Xi"], dtype=np.float64)
             max_xi = float(np.nanmax(xi)) if np.isfinite(xi).any() else float("nan")
@@ -249,8 +254,10 @@ class RerunRecorder:
                     text=status.tolist(), level=np.where(ok, "INFO", "WARN").tolist()
                 ),
             )
-        for k in BAR_CHARTS:  # per-subsystem bars (read_rrd users; not in the default layout)
+        bars = []
+        for k in BAR_CHARTS:  # per-subsystem values, grouped by scale in the Design tab
             if k in cols and len(idx):
+                bars.append(k)
                 vals = np.nan_to_num(np.asarray(cols[k], dtype=np.float64), nan=0.0)
                 self._rec.log(
                     f"/design/bars/{k}",
@@ -260,7 +267,9 @@ class RerunRecorder:
         hists = []
         for k, _title in HISTOGRAMS:
             if k in cols and len(idx):
-                counts, centres, width = histogram(np.asarray(cols[k], dtype=np.float64))
+                counts, centres, width = histogram(
+                    np.asarray(cols[k], dtype=np.float64), include=0.0 if k == "Xi" else None
+                )
                 if len(counts):
                     self._rec.log(
                         f"/design/hist/{k}",
@@ -268,7 +277,7 @@ class RerunRecorder:
                         static=True,
                     )
                     hists.append(k)
-        self._design_keys, self._hists = keys, hists
+        self._design_keys, self._hists, self._bars = keys, hists, bars
         note = self._log_topology(network_summary, cols)
         text, self._facts = design_summary(
             cols, summary_scalars(network_summary), topology_note=note
@@ -304,6 +313,8 @@ class RerunRecorder:
         self._closed = True
         try:
             self._send_pending()
+            if self._blueprint and self._scenarios:
+                self._send_blueprint()  # every scenario, and the figures' sigma zoom
         finally:
             self._rec.flush()
             self._rec.disconnect()
@@ -407,6 +418,11 @@ class RerunRecorder:
             if has_band and "max_abs_sigma" in aggs:
                 aggs["sigma_ratio"] = np.asarray(aggs["max_abs_sigma"], float) / net_band
                 aggs["ratio_limit"] = np.ones(K)
+                top = float(np.nanmax(aggs["sigma_ratio"], initial=0.0))
+                lay.max_ratio = float(np.nanmax([lay.max_ratio, top]))
+                lay.band = max(
+                    lay.band, max(self._band.get(i, float(np.nanmax(net_band))) for i in known)
+                )
         style = {
             "log10_clf_bound": ("log10(V(0) e^(-kappa t) + V_floor)", BOUND_COLOR),
             "clf_bound": ("V(0) e^(-kappa t) + V_floor", BOUND_COLOR),
@@ -429,7 +445,7 @@ class RerunRecorder:
                     rr.SeriesLines(names=[label], colors=[color] if color else None),
                     static=True,
                 )
-        if self._blueprint and (new_scenario or added or changed):
+        if self._blueprint and self._live and (new_scenario or added or changed):
             self._send_blueprint()
 
     def _log_topology(self, summary: Mapping | None, cols: dict[str, np.ndarray]) -> str:
@@ -469,6 +485,7 @@ class RerunRecorder:
         )
         self._rec.log("/topology/note", rr.TextDocument(d.note), static=True)
         self._has_topology = True
+        self._topo_bounds = view_bounds(d.positions)
         return d.note
 
     def _send_blueprint(self) -> None:
@@ -477,14 +494,19 @@ class RerunRecorder:
                 self._ordered_scenarios(),
                 design_keys=self._design_keys,
                 histograms=self._hists,
+                bars=self._bars,
                 topology=self._has_topology,
+                topology_bounds=self._topo_bounds,
             ),
             make_active=True,
         )
 
     def _ordered_scenarios(self) -> list[ScenarioLayout]:
-        """Configured scenarios first (in ``sim.scenarios`` order), then any others as seen."""
-        known = [s for s in self._layouts.values() if s.index or s.name in self._configured]
+        """Scenarios with data, configured ones first (in ``sim.scenarios`` order), then others
+        as seen; before any data arrived (a live viewer) the configured ones."""
+        known = [s for s in self._layouts.values() if s.index]
+        if not known:
+            known = [s for s in self._layouts.values() if s.name in self._configured]
         return sorted(known, key=lambda s: self._configured.get(s.name, len(self._configured)))
 
     def _band_of(self, cols: dict[str, np.ndarray], mats: dict[str, np.ndarray]):
@@ -546,7 +568,7 @@ def _scenario_settings(config: Mapping | None) -> tuple[dict[str, str], float | 
         from ddism_lab.simulate import SimSettings
 
         s = SimSettings.from_config(sim)
-        order = {sc.name: sc.controller for sc in s.scenarios}
+        order = {sc.name: sc.controller for sc in s.scenarios} if s.enabled else {}
         h = s.control_every * s.dt
     except Exception:  # noqa: BLE001 - a recorder draws what it can; the simulator validates
         for sc in sim.get("scenarios") or []:
