@@ -62,6 +62,10 @@ class VirtualDisplay:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"Xvfb {self.display} exited with {self.proc.returncode}")
             time.sleep(0.1)
+        if shutil.which("xdotool"):  # the pointer in a corner: no hover tooltip on the plots
+            subprocess.run(["xdotool", "mousemove", str(self.width - 1), str(self.height - 1)],
+                           env=dict(os.environ, DISPLAY=self.display), check=False,
+                           capture_output=True, timeout=10)  # fmt: skip
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -120,6 +124,7 @@ def with_tab(rrd: Path, tab: str, tmp: Path) -> list[Path]:
     bp = default_blueprint(
         scen, design_keys=keys, histograms=hists, bars=bars, topology=topo,
         topology_bounds=bounds, active_tab=tab,
+        timeline="subsystem" if tab.startswith("Over") else "sim_time",
     )  # fmt: skip
     reader = RrdReader(str(rrd))
     (entry,) = reader.recordings()
@@ -190,7 +195,9 @@ def _run(overrides: list[str], run_dir: Path, timeout: float) -> Path:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rrd", type=Path, help="render this recording (default: make two)")
-    ap.add_argument("--tab", action="append", help="Simulation and/or Design (default both)")
+    ap.add_argument(
+        "--tab", action="append", help="Simulation, Design or Over (subsystem); repeatable"
+    )
     ap.add_argument("--out", type=Path, default=ROOT / "docs", help="output folder")
     ap.add_argument("--size", default="1600x1000", help="window size WxH (logical points)")
     ap.add_argument("--timeout", type=float, default=180.0, help="seconds per viewer process")

@@ -138,6 +138,7 @@ def default_blueprint(
     topology: bool = True,
     topology_bounds: Sequence[float] | None = None,
     active_tab: int | str = 0,
+    timeline: str = TIME,
 ):
     """The default layout (see the module docstring).
 
@@ -157,6 +158,8 @@ def default_blueprint(
         What the topology view shows (the drawn positions and a margin).
     active_tab : int or str
         The tab shown first (``"Simulation"`` / ``"Design"`` or an index).
+    timeline : str
+        The time panel's timeline (``sim_time``; ``subsystem`` for the per-subsystem plots).
 
     Returns
     -------
@@ -244,11 +247,12 @@ def default_blueprint(
     if index_tab is not None:
         tabs.append(index_tab)
     if isinstance(active_tab, str):
-        names = [t.name for t in tabs]
-        active_tab = names.index(active_tab) if active_tab in names else 0
+        names = [str(t.name) for t in tabs]
+        match = [k for k, n in enumerate(names) if n.startswith(active_tab)]
+        active_tab = match[0] if match else 0
     return rrb.Blueprint(
         rrb.Tabs(*tabs, active_tab=min(int(active_tab), len(tabs) - 1)),
-        rrb.TimePanel(timeline=TIME, state="collapsed"),
+        rrb.TimePanel(timeline=timeline, state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
     )
