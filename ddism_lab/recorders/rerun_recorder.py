@@ -372,6 +372,11 @@ class RerunRecorder:
             rr.TimeColumn(TIME, duration=time_ns(c.t).astype("timedelta64[ns]")),
             rr.TimeColumn(STEP, sequence=np.asarray(c.step, dtype=np.int64)),
         ]
+        ends = [0, K - 1] if K > 1 else [0]  # a constant line needs only its ends
+        end_times = [
+            rr.TimeColumn(TIME, duration=time_ns(c.t[ends]).astype("timedelta64[ns]")),
+            rr.TimeColumn(STEP, sequence=np.asarray(c.step, dtype=np.int64)[ends]),
+        ]
         for r, i in enumerate(index):
             base = f"/{sc}/subsystem/{i}"
             k = known.index(i)
@@ -396,8 +401,8 @@ class RerunRecorder:
                 ent = f"{base}/sigma_band"
                 self._rec.send_columns(
                     ent,
-                    indexes=times,
-                    columns=rr.Scalars.columns(scalars=np.outer(np.ones(K), [eps, -eps])),
+                    indexes=end_times,
+                    columns=rr.Scalars.columns(scalars=np.outer(np.ones(len(ends)), [eps, -eps])),
                 )
                 if ent not in self._series_named:
                     self._series_named.add(ent)
@@ -417,7 +422,7 @@ class RerunRecorder:
                     aggs[dst] = np.where(v > 0, np.log10(np.where(v > 0, v, 1.0)), np.nan)
             if has_band and "max_abs_sigma" in aggs:
                 aggs["sigma_ratio"] = np.asarray(aggs["max_abs_sigma"], float) / net_band
-                aggs["ratio_limit"] = np.ones(K)
+                aggs["ratio_limit"] = np.ones(len(ends))  # logged at the block's ends
                 top = float(np.nanmax(aggs["sigma_ratio"], initial=0.0))
                 lay.max_ratio = float(np.nanmax([lay.max_ratio, top]))
                 lay.band = max(
@@ -434,7 +439,7 @@ class RerunRecorder:
             ent = f"/{sc}/network/{name}"
             self._rec.send_columns(
                 ent,
-                indexes=times,
+                indexes=end_times if name == "ratio_limit" else times,
                 columns=rr.Scalars.columns(scalars=np.asarray(vals, dtype=np.float64)),
             )
             if ent not in self._series_named:
