@@ -160,7 +160,7 @@ def screenshot(
         warnings = [
             line
             for line in (proc.stderr + proc.stdout).splitlines()
-            if " WARN" in line and _relevant_warning(line)
+            if (" WARN" in line or " ERROR" in line) and _relevant_warning(line)
         ]
         stats = _save_png(raw, png, size)
     return {"png": str(png), "wall_s": round(wall, 1), "warnings": warnings, **stats}

@@ -83,6 +83,7 @@ _PALETTE = (
 )
 BAND_COLOR = (200, 200, 200)
 BOUND_COLOR = (255, 80, 80)
+RATIO_COLOR = (148, 103, 189)
 
 
 def fmt4(v: Any) -> str:
@@ -218,7 +219,8 @@ def default_blueprint(
                 origin=f"/{name}/network",
                 contents=v_contents,
                 name=v_title,
-                plot_legend=rrb.PlotLegend(rrb.Corner2D.RightTop, visible=True),
+                # V decays from the top left: the bottom left corner is free
+                plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftBottom, visible=True),
             )
         )
         if sc.has_band:
@@ -226,8 +228,8 @@ def default_blueprint(
                 rrb.TimeSeriesView(
                     origin=f"/{name}/network",
                     contents=[f"+ /{name}/network/sigma_ratio", f"+ /{name}/network/ratio_limit"],
-                    name=f"{name}: max|sigma| / band (<= 1: in the band)",
-                    plot_legend=rrb.PlotLegend(rrb.Corner2D.RightTop, visible=True),
+                    name=f"{name}: max|sigma| / band (red: 1, above it the band is left)",
+                    plot_legend=hidden,
                 )
             )
         views.append(

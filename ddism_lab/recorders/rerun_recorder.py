@@ -65,6 +65,7 @@ from ddism_lab.recorders.rerun_layout import (
     BAND_COLOR,
     BOUND_COLOR,
     HISTOGRAMS,
+    RATIO_COLOR,
     STEP,
     SUBSYSTEM,
     TIME,
@@ -431,7 +432,7 @@ class RerunRecorder:
         style = {
             "log10_clf_bound": ("log10(V(0) e^(-kappa t) + V_floor)", BOUND_COLOR),
             "clf_bound": ("V(0) e^(-kappa t) + V_floor", BOUND_COLOR),
-            "sigma_ratio": ("max|sigma| / band", None),
+            "sigma_ratio": ("max|sigma| / band", RATIO_COLOR),
             "ratio_limit": ("1 (band edge)", BOUND_COLOR),
             "sigma_band": ("band (max_i eps_i)", BAND_COLOR),
         }
