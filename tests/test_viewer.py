@@ -182,14 +182,20 @@ def test_band_and_clf_bound_are_the_simulators(smoke):
     sim_views = {v["name"]: v for v in tabs["Simulation"]}
     ism = sims["ism"]
     reps = ism["representatives"]
+    # eps_i = h |C_i B_i| (Theta_i + Gamma_i) plus the simulator's measured h max|delta|
+    measured = ism["sigma_band"] - ism["sigma_band_nominal"]
+    assert ism["sigma_band_nominal"] == pytest.approx(eps.max(), rel=1e-12)
     got = []
     for i in reps:
         band = rrd_scalars(frames[f"/ism/subsystem/{i}/sigma_band"])
-        assert np.allclose(band, [[eps[i], -eps[i]]], rtol=1e-12, atol=0)
+        assert np.all(band[:, 0] >= eps[i] * (1 - 1e-12)) and np.array_equal(
+            band[:, 1], -band[:, 0]
+        )
+        assert band[-1, 0] == pytest.approx(eps[i] + measured, rel=1e-12)
         sigma = rrd_scalars(frames[f"/ism/subsystem/{i}/sigma"])
-        assert np.all(np.abs(sigma) <= eps[i] * (1 + 1e-9)), "sigma left its band"
-        got.append(eps[i])
-    # the same expression as the simulator's metric and the figures' line
+        assert np.all(np.abs(sigma[1:]) <= ism["sigma_band"] * (1 + 1e-9)), "sigma left its band"
+        got.append(band[-1, 0])
+    # the same number as the simulator's metric and the figures' line
     assert max(got) == pytest.approx(ism["sigma_band"], rel=1e-12)
     (sigma_view,) = [v for n, v in sim_views.items() if n.startswith("ism: sigma_i")]
     shown = _included(sigma_view, set(frames))
@@ -198,7 +204,9 @@ def test_band_and_clf_bound_are_the_simulators(smoke):
     assert lo == pytest.approx(-2.2 * max(got), rel=1e-6) and hi == pytest.approx(-lo)
     ratio = rrd_scalars(frames["/ism/network/sigma_ratio"])[:, 0]
     mas = rrd_scalars(frames["/ism/network/max_abs_sigma"])[:, 0]
-    assert np.allclose(ratio, mas / ism["sigma_band"]) and ratio.max() <= 1 + 1e-9
+    net_band = rrd_scalars(frames["/ism/network/sigma_band"])[:, 0]
+    assert net_band[-1] == pytest.approx(ism["sigma_band"], rel=1e-12)
+    assert np.allclose(ratio, mas / net_band) and ratio[1:].max() <= 1 + 1e-9
     assert "/iss_only/network/sigma_ratio" not in frames  # no band without the ISM
     for name, sm in sims.items():
         f = frames[f"/{name}/network/log10_clf_bound"]

@@ -168,6 +168,7 @@ class RerunRecorder:
         self._topo_bounds: tuple | None = None
         self._facts: dict[str, Any] = {}
         self._band: dict[int, float] = {}
+        self._band_max = 0.0
         controllers, self._h, self._gamma = _scenario_settings(config)
         self._configured = {name: k for k, name in enumerate(controllers)}
         self._layouts: dict[str, ScenarioLayout] = {
@@ -221,6 +222,7 @@ class RerunRecorder:
         if band is not None:
             cols["sigma_band"] = band
             self._band = dict(zip(idx.tolist(), band.tolist(), strict=True))
+            self._band_max = float(np.nanmax(band)) if np.isfinite(band).any() else 0.0
         timeline = [rr.TimeColumn(SUBSYSTEM, sequence=idx)]
         keys = [k for k in DESIGN_SCALARS if k in cols]
         if "verified" in cols:
@@ -398,7 +400,7 @@ class RerunRecorder:
                         ent, rr.SeriesLines(names=names, colors=rep_colors(k, width)), static=True
                     )
             if has_band:
-                eps = self._band.get(i, float(np.nanmax(net_band)))
+                eps = self._eps(i, net_band)
                 ent = f"{base}/sigma_band"
                 self._rec.send_columns(
                     ent,
@@ -426,9 +428,7 @@ class RerunRecorder:
                 aggs["ratio_limit"] = np.ones(len(ends))  # logged at the block's ends
                 top = float(np.nanmax(aggs["sigma_ratio"], initial=0.0))
                 lay.max_ratio = float(np.nanmax([lay.max_ratio, top]))
-                lay.band = max(
-                    lay.band, max(self._band.get(i, float(np.nanmax(net_band))) for i in known)
-                )
+                lay.band = max(lay.band, max(self._eps(i, net_band) for i in known))
         style = {
             "log10_clf_bound": ("log10(V(0) e^(-kappa t) + V_floor)", BOUND_COLOR),
             "clf_bound": ("V(0) e^(-kappa t) + V_floor", BOUND_COLOR),
@@ -515,13 +515,22 @@ class RerunRecorder:
             known = [s for s in self._layouts.values() if s.name in self._configured]
         return sorted(known, key=lambda s: self._configured.get(s.name, len(self._configured)))
 
+    def _eps(self, i: int, net_band: np.ndarray) -> float:
+        """Band of representative i in this block: its nominal ``h |C_i B_i| (Theta_i +
+        Gamma_i)`` plus the simulator's measured ``h max|delta|`` (the part of the streamed
+        ``sigma_band`` above the largest nominal band); the network's band without a design row."""
+        held = float(np.nanmax(net_band))
+        if i not in self._band:
+            return held
+        return self._band[i] + max(0.0, held - self._band_max)
+
     def _band_of(self, cols: dict[str, np.ndarray], mats: dict[str, np.ndarray]):
         """``eps_i`` of every subsystem (``ddism_lab.simulate.sigma_band_of``), or None."""
         if self._h is None or self._gamma is None or "Theta" not in cols:
             return None
         if "C" not in mats or "B_hat" not in mats:
             return None
-        from ddism_lab.simulate import sigma_band_of
+        from ddism_lab.simulate.bounds import sigma_band_of
 
         with np.errstate(invalid="ignore"):
             return sigma_band_of(
@@ -571,7 +580,7 @@ def _scenario_settings(config: Mapping | None) -> tuple[dict[str, str], float | 
     order: dict[str, str] = {}
     h = gamma = None
     try:
-        from ddism_lab.simulate import SimSettings
+        from ddism_lab.simulate.settings import SimSettings
 
         s = SimSettings.from_config(sim)
         order = {sc.name: sc.controller for sc in s.scenarios} if s.enabled else {}
