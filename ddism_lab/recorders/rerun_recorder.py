@@ -28,10 +28,12 @@ Entities::
     /topology, /topology/note             GraphNodes + GraphEdges with positions, sampling note
     /run/config                           TextDocument (static): the composed config
 
-The band ``eps_i = h |C_i B_i| (Theta_i + Gamma_i)`` of each representative is
-:func:`ddism_lab.simulate.sigma_band_of` of its design row (``h`` from ``sim.dt`` /
-``sim.control_period``, ``Gamma`` = ``plant.gamma_bound`` of the composed config); without a
-config it is the simulator's network band (the ``sigma_band`` aggregate, the figures' line).
+The band of each representative is ``eps_i = h |C_i B_i| (Theta_i + Gamma_i)``
+(:func:`ddism_lab.simulate.sigma_band_of` of its design row; ``h`` from ``sim.dt`` /
+``sim.control_period``, ``Gamma`` = ``plant.gamma_bound`` of the composed config) plus the
+simulator's measured ``h max|delta|`` so far, the part of the streamed ``sigma_band`` aggregate
+above the largest nominal band; at the end the largest is the ``sigma_band`` metric (the
+figures' line). Without a design row or config it is the streamed network band.
 The CLF bound is the simulator's ``clf_bound`` aggregate (``V(0) e^{-kappa t} + V_floor``, the
 series ``clf_bound_ok`` is tested against).
 
