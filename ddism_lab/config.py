@@ -487,6 +487,8 @@ def validate_config(cfg: Any) -> RunSettings:
                 data, "savgol_order", "data", integer=True, minimum=1, default=dd["savgol_order"]
             ),
             precision=str(data.get("precision", dd["precision"])),
+            tv_weight=data.get("tv_weight", dd["tv_weight"]),
+            tv_noise=data.get("tv_noise", dd["tv_noise"]),
         )
         for key, known in (("formulation", FORMULATIONS), ("objective", OBJECTIVES)):
             if key in design and design[key] not in known:

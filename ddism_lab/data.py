@@ -31,7 +31,7 @@ __all__ = [
 ]
 
 EXCITATIONS = ("uniform", "prbs", "multisine")
-DERIVATIVES = ("exact", "forward", "central", "savgol")
+DERIVATIVES = ("exact", "forward", "central", "savgol", "tv")
 PRECISIONS = ("auto", "extended", "float64")
 #: True where ``np.longdouble`` carries more digits than float64 (x86-64 Linux: 64-bit mantissa)
 HAS_EXTENDED = bool(np.finfo(np.longdouble).eps < 1e-18)
@@ -62,10 +62,12 @@ class CollectionSettings:
         Internal input injected during collection.
     internal_amplitude : float
         Amplitude of the random internal input.
-    derivative : {"exact", "forward", "central", "savgol"}
+    derivative : {"exact", "forward", "central", "savgol", "tv"}
         Exact derivative samples (the paper's noise-free case) or estimates from the sampled
         states (Remark 2): forward differences (consistent with the zero-order-held input over
-        each interval), central differences, or a Savitzky-Golay smoothing differentiator.
+        each interval), central differences, a Savitzky-Golay smoothing differentiator, or
+        total-variation regularised differentiation (:mod:`ddism_lab.derivatives`; weight from
+        the discrepancy principle, or ``tv_weight``).
         Central and Savitzky-Golay estimates straddle the input's switching instants, so with a
         held input they carry an O(1) bias at each switch; they pay off with noisy states.
     substeps : int
@@ -77,6 +79,12 @@ class CollectionSettings:
         the derivative samples when ``derivative="exact"``); 0 is the paper's noise-free case.
     savgol_window, savgol_order : int
         Window length (odd) and polynomial order of the Savitzky-Golay differentiator.
+    tv_weight : float or None
+        ``derivative="tv"``: fixed weight ``lambda`` of ``TV(x')``; None chooses it from the
+        data by the discrepancy principle (:mod:`ddism_lab.derivatives`).
+    tv_noise : float or None
+        ``derivative="tv"``: known noise standard deviation of the sampled states for the
+        discrepancy principle; None estimates it from the samples.
     precision : {"auto", "extended", "float64"}
         Arithmetic of the exact derivative samples ``X^+ = f(X) + B U + D W``. The states are
         float64 samples; ``extended`` evaluates ``X^+`` at them in ``np.longdouble`` (about
@@ -103,6 +111,8 @@ class CollectionSettings:
     savgol_window: int = 7
     savgol_order: int = 3
     precision: str = "auto"
+    tv_weight: float | None = None
+    tv_noise: float | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.T, int | np.integer) or self.T < 2:
@@ -134,6 +144,10 @@ class CollectionSettings:
                 f"data.precision=extended applies to exact derivative samples only, but "
                 f"data.derivative={self.derivative!r}; use data.precision=float64 (or auto)"
             )
+        for name in ("tv_weight", "tv_noise"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, int | float) and np.isfinite(v) and v >= 0):
+                raise DataError(f"data.{name} must be null or a finite number >= 0, got {v!r}")
         if self.savgol_window < 3 or self.savgol_window % 2 == 0:
             raise DataError(
                 f"data.savgol_window must be an odd integer >= 3, got {self.savgol_window!r}"
@@ -155,7 +169,7 @@ class CollectionSettings:
     @property
     def margins(self) -> tuple[int, int]:
         """Extra samples needed before and after the ``T`` used ones by the estimator."""
-        if self.derivative == "forward":
+        if self.derivative in ("forward", "tv"):
             return 0, 1
         if self.derivative == "central":
             return 1, 1
@@ -343,7 +357,8 @@ def estimate_derivative(X: np.ndarray, settings: CollectionSettings) -> np.ndarr
 
     ``forward``: ``(x_{k+1} - x_k) / tau``; ``central``: ``(x_{k+1} - x_{k-1}) / (2 tau)``;
     ``savgol``: Savitzky-Golay differentiator (least-squares polynomial of ``savgol_order``
-    over ``savgol_window`` samples).
+    over ``savgol_window`` samples); ``tv``: total-variation regularised differentiation
+    (:func:`ddism_lab.derivatives.tv_derivative`).
     """
     tau = settings.tau
     out = np.full_like(X, np.nan)
@@ -363,6 +378,10 @@ def estimate_derivative(X: np.ndarray, settings: CollectionSettings) -> np.ndarr
             axis=-1,
             mode="interp",
         )
+    elif settings.derivative == "tv":
+        from ddism_lab.derivatives import tv_derivative
+
+        out = tv_derivative(X, tau, noise=settings.tv_noise, weight=settings.tv_weight)
     else:
         raise DataError(f"no estimator for data.derivative={settings.derivative!r}")
     return out
