@@ -11,6 +11,7 @@ defaults:
   - design: default
   - ism: default
   - sim: default
+  - checks: default
   - logger: none
   - parallel: loky
   - paths: default

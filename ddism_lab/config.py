@@ -195,6 +195,7 @@ class RootConf:
     ism: ISMConf = field(default_factory=ISMConf)
     sim: Any = None
     logger: Any = None
+    checks: Any = None  # a-posteriori guarantee checks (ddism_lab.checks validates the keys)
     parallel: ParallelConf = field(default_factory=ParallelConf)
     paths: PathsConf = field(default_factory=PathsConf)
     # heterogeneous networks (beyond the paper, ddism_lab.mixed): a list of subsystem classes,
@@ -460,6 +461,12 @@ def validate_config(cfg: Any) -> RunSettings:
     except (PlantError, DictionaryError, ExpressionError) as exc:
         raise ConfigError(str(exc)) from None
     _check_topology(topo, plant.n_states)
+    try:  # the a-posteriori checks (ddism_lab.checks), validated before any work
+        from ddism_lab.checks import CheckSettings
+
+        CheckSettings.from_config(cfg.get("checks"))
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     try:
         dd = _DATA_DEFAULTS  # the defaults of CollectionSettings (one source)
         data_s = CollectionSettings(

@@ -382,6 +382,9 @@ def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
     metrics["sim"] = _simulate_and_record(
         network, block, cert, settings, table, out, plain, log_fn=log_fn
     )
+    from ddism_lab.checks import posterior_checks  # the guarantees checked, not only simulated
+
+    metrics["guarantees"] = posterior_checks(network, block, cert, settings, plain, out)
     if out is not None:
         write_json_atomic(out / "metrics.json", metrics)
         (out / "COMPLETE").write_text("ok\n")

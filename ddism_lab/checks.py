@@ -1,0 +1,212 @@
+"""The guarantees checked after a run, not only simulated (``checks`` config group).
+
+Two checks go into ``metrics.json["guarantees"]``:
+
+* ``clf``: the network CLF condition ``L V <= -kappa V`` (the compositional theorem, eq.
+  ``comp con``) evaluated on the **data-based** nominal closed loop at sampled states of every
+  subsystem in the box ``|x_ij| <= checks.clf_box``, with the coupling bound of the theorem
+  (:mod:`ddism_lab.design.guarantees`; designer side: the design's numbers, ``D_i`` and the
+  dictionary only). Reported: the worst network margin, its subsystem and state, the number of
+  subsystems with a negative margin, the worst ISS margin.
+* ``equivalent``: the equivalent control of Theorem ``Filippov`` (low-pass filtered ``u^ISM``)
+  against ``-gamma(t)`` along a dedicated ISM simulation of the first ISM scenario
+  (:mod:`ddism_lab.equivalent`; simulator side), with the figure
+  ``figures/equivalent_control.{png,pdf}``.
+
+``checks.clf_box`` defaults to ``ism.region`` when it is set (the box the ISM must hold its band
+from), else to the largest ``x0_box`` of the ISM scenarios, else to ``data.x0_amplitude``.
+
+Examples
+--------
+>>> CheckSettings.from_config({"clf_samples": 16}).clf_samples
+16
+>>> CheckSettings.from_config({"clf_box": -1})
+Traceback (most recent call last):
+...
+ValueError: checks.clf_box must be null or a number > 0, got -1
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ddism_lab.equivalent import EquivalentSettings
+
+__all__ = ["CheckSettings", "posterior_checks", "clf_check"]
+
+log = logging.getLogger("ddism_lab")
+
+KEYS = (
+    "clf",
+    "clf_box",
+    "clf_samples",
+    "equivalent",
+    "equivalent_horizon",
+    "equivalent_cutoff_hz",
+    "equivalent_order",
+    "equivalent_skip",
+)
+
+
+@dataclass(frozen=True)
+class CheckSettings:
+    """Validated ``checks`` group (``conf/checks/default.yaml``)."""
+
+    clf: bool = True
+    clf_box: float | None = None
+    clf_samples: int = 64
+    equivalent: EquivalentSettings = field(default_factory=EquivalentSettings)
+
+    @classmethod
+    def from_config(cls, cfg: Mapping | None) -> CheckSettings:
+        """Validate the ``checks`` mapping; every error names the key."""
+        cfg = dict(cfg or {})
+        unknown = sorted(set(cfg) - set(KEYS))
+        if unknown:
+            raise ValueError(f"checks.{unknown[0]} is not a known key; known: {', '.join(KEYS)}")
+
+        def boolean(k: str, d: bool) -> bool:
+            v = cfg.get(k, d)
+            if not isinstance(v, bool):
+                raise ValueError(f"checks.{k} must be true or false, got {v!r}")
+            return v
+
+        def number(k: str, d: float | None, *, optional: bool, integer: bool = False) -> Any:
+            v = cfg.get(k, d)
+            if v is None and optional:
+                return None
+            ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+            ok = ok and v > 0 and (not integer or float(v).is_integer())
+            if not ok:
+                what = "a positive integer" if integer else "a number > 0"
+                raise ValueError(
+                    f"checks.{k} must be {'null or ' if optional else ''}{what}, got {v!r}"
+                )
+            return int(v) if integer else float(v)
+
+        eq = EquivalentSettings(
+            enabled=boolean("equivalent", True),
+            horizon=number("equivalent_horizon", 1.0, optional=False),
+            cutoff_hz=number("equivalent_cutoff_hz", None, optional=True),
+            order=number("equivalent_order", 4, optional=False, integer=True),
+            skip=number("equivalent_skip", None, optional=True),
+        )
+        return cls(
+            clf=boolean("clf", True),
+            clf_box=number("clf_box", None, optional=True),
+            clf_samples=number("clf_samples", 64, optional=False, integer=True),
+            equivalent=eq,
+        )
+
+
+def _default_box(settings: Any, sim_cfg: Mapping | None) -> float:
+    region = float(getattr(settings.design.ism, "region", 0.0) or 0.0)
+    if region > 0:
+        return region
+    best = 0.0
+    for sc in (sim_cfg or {}).get("scenarios") or []:
+        if sc.get("controller") == "ism" and sc.get("x0_box") is not None:
+            b = sc["x0_box"]
+            best = max(best, *(abs(float(v)) for v in (b if isinstance(b, list | tuple) else [b])))
+    return best if best > 0 else float(settings.data.x0_amplitude)
+
+
+def clf_check(
+    network: Any, block: Any, cert: Any, box: float, *, n_samples: int, seed: int, chunk: int = 512
+) -> dict:
+    """The sampled network-CLF check over all subsystems (in chunks: memory independent of N)."""
+    from ddism_lab.design.guarantees import check_network_clf
+
+    N = len(block)
+    all_to_all = network.interconnection.kind == "all_to_all"
+    parts = []
+    for lo in range(0, N, chunk):
+        rows = np.arange(lo, min(N, lo + chunk))
+        D, _ = network.coupling_for(block.index[rows])
+        DDt = np.einsum("sap,sbp->sab", D, D)
+        if all_to_all:  # D is the one block of the sum-minus-self operator: D_i = [D D ... D]
+            DDt = DDt * max(network.n_subsystems - 1, 0)
+        sc = block.scalars
+        parts.append(
+            check_network_clf(
+                block.index[rows],
+                block.F[rows],
+                block.P[rows],
+                DDt,
+                sc["rho"][rows],
+                sc["kappa"][rows],
+                cert.Xi[rows],
+                block.ok[rows],
+                network.dictionary,
+                kappa=float(cert.kappa),
+                box=box,
+                n_samples=n_samples,
+                seed=seed,
+            )  # fmt: skip
+        )
+    first = parts[0]
+    cat = {
+        k: np.concatenate([getattr(p, k) for p in parts])
+        for k in ("max_rate", "network_margin", "iss_margin", "worst_state", "index")
+    }
+    from ddism_lab.design.guarantees import CLFCheck
+
+    res = CLFCheck(box=first.box, n_states_sampled=first.n_states_sampled, kappa=first.kappa, **cat)
+    return res.to_dict()
+
+
+def posterior_checks(
+    network: Any, block: Any, cert: Any, settings: Any, plain: Mapping, out_dir: Path | None
+) -> dict:
+    """Run the configured checks of a designed run; the pipeline's ``metrics["guarantees"]``.
+
+    Never raises on a failed check: a failure is reported (``ok: false`` or an ``error``).
+    """
+    cs = CheckSettings.from_config(plain.get("checks"))
+    sim_cfg = plain.get("sim") or {}
+    out: dict = {}
+    if cs.clf:
+        t0 = time.perf_counter()
+        if not block.ok.any():
+            out["clf"] = {"skipped": "no subsystem has a design"}
+        else:
+            box = cs.clf_box if cs.clf_box is not None else _default_box(settings, sim_cfg)
+            out["clf"] = clf_check(
+                network, block, cert, box, n_samples=cs.clf_samples, seed=settings.seed
+            )
+        out["clf"]["wall_s"] = time.perf_counter() - t0
+        c = out["clf"]
+        if c.get("ok") is False:
+            log.warning(
+                "a-posteriori CLF check: %d subsystem(s) violate L V <= -kappa V in the box %g "
+                "(worst margin %.3g at subsystem %s)", c["n_violations"], c["box"],
+                c["worst_margin"], c["worst_subsystem"],
+            )  # fmt: skip
+    if cs.equivalent.enabled:
+        if not sim_cfg.get("enabled", False):
+            out["equivalent"] = {"skipped": "sim.enabled is false"}
+        elif not cert.certified:
+            out["equivalent"] = {"skipped": "the network is not certified"}
+        else:
+            t0 = time.perf_counter()
+            try:
+                from ddism_lab.equivalent import equivalent_control_run
+
+                out["equivalent"] = equivalent_control_run(
+                    network, block, sim_cfg, cs.equivalent, seed=settings.seed,
+                    kappa=float(cert.kappa), out_dir=out_dir if sim_cfg.get("figures", True) else None,
+                    formats=tuple(sim_cfg.get("figure_formats") or ("png", "pdf")),
+                )  # fmt: skip
+            except Exception as exc:  # noqa: BLE001 - reported, the run's artefacts stay
+                log.warning("equivalent-control check failed: %s", exc)
+                out["equivalent"] = {"error": f"{type(exc).__name__}: {exc}"}
+            out["equivalent"]["wall_s"] = time.perf_counter() - t0
+    return out
