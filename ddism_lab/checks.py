@@ -175,8 +175,8 @@ def posterior_checks(
     out: dict = {}
     if cs.clf:
         t0 = time.perf_counter()
-        if not block.ok.any():
-            out["clf"] = {"skipped": "no subsystem has a design"}
+        if not cert.certified or not np.isfinite(cert.kappa):
+            out["clf"] = {"skipped": "the network is not certified: no network rate to check"}
         else:
             box = cs.clf_box if cs.clf_box is not None else _default_box(settings, sim_cfg)
             out["clf"] = clf_check(
@@ -184,7 +184,7 @@ def posterior_checks(
             )
         out["clf"]["wall_s"] = time.perf_counter() - t0
         c = out["clf"]
-        if c.get("ok") is False:
+        if c.get("ok") is False and c.get("n_violations"):
             log.warning(
                 "a-posteriori CLF check: %d subsystem(s) violate L V <= -kappa V in the box %g "
                 "(worst margin %.3g at subsystem %s)", c["n_violations"], c["box"],

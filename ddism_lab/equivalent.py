@@ -331,6 +331,8 @@ def equivalent_control_run(
         "representatives": rows.tolist(),
         **met,
         "sim_status": res.status,
+        "final_norm_inf": sm.get("final_norm_inf"),
+        "transient_mismatch_x0": sm.get("transient_mismatch_x0"),
         "max_abs_sigma_over_band": (
             sm["max_abs_sigma_after_first_step"] / band if band and band > 0 else None
         ),

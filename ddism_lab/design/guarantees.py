@@ -103,7 +103,7 @@ class CLFCheck:
             "ok": self.ok,
         }
         if not fin.any():
-            return {**out, "worst_margin": None, "worst_subsystem": None}
+            return {**out, "worst_margin": None, "worst_subsystem": None, "n_violations": None}
         j = int(np.nanargmin(np.where(fin, self.network_margin, np.inf)))
         k = int(np.nanargmin(np.where(np.isfinite(self.iss_margin), self.iss_margin, np.inf)))
         return {
