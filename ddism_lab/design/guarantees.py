@@ -135,7 +135,7 @@ def sample_box_states(
         Random states per subsystem: a direction uniform on the box's surface (one coordinate at
         ``+-1``, the others uniform) times a scale log-uniform in ``[1e-6, 1]``, times ``box``.
     seed : int
-        Root seed.
+        Root seed (with the subsystem's index, the only input of its draw: counter-based).
 
     Returns
     -------
@@ -147,16 +147,34 @@ def sample_box_states(
     corners = np.array(list(itertools.product((-1.0, 1.0), repeat=n)))
     out = np.empty((index.size, corners.shape[0] + n_samples, n))
     out[:, : corners.shape[0]] = corners
-    for r, i in enumerate(index):
-        rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(7_919, int(i))))
-        d = rng.uniform(-1.0, 1.0, size=(n_samples, n))
-        face = rng.integers(0, n, size=n_samples)
-        d[np.arange(n_samples), face] = np.sign(d[np.arange(n_samples), face]) + (
-            d[np.arange(n_samples), face] == 0
-        )
-        scale = 10.0 ** rng.uniform(-6.0, 0.0, size=(n_samples, 1))
-        out[r, corners.shape[0] :] = d * scale
+    q = np.arange(n_samples)[None, :]
+    i = index[:, None]
+    d = np.stack([2.0 * _uniform(seed, i, q, c) - 1.0 for c in range(n)], axis=-1)  # (S, Q, n)
+    face = np.minimum((_uniform(seed, i, q, n) * n).astype(np.int64), n - 1)
+    onface = np.arange(n)[None, None, :] == face[:, :, None]
+    d = np.where(onface, np.where(d < 0, -1.0, 1.0), d)
+    scale = 10.0 ** (-6.0 * _uniform(seed, i, q, n + 1))
+    out[:, corners.shape[0] :] = d * scale[:, :, None]
     return out * box
+
+
+def _uniform(seed: int, i: np.ndarray, q: np.ndarray, stream: int) -> np.ndarray:
+    """Counter-based uniforms in [0, 1) from (seed, subsystem, sample, stream) (splitmix64).
+
+    Vectorised and independent of how subsystems are grouped: one subsystem's draw depends on
+    its index only.
+    """
+    with np.errstate(over="ignore"):
+        z = (
+            np.uint64(int(seed) & 0xFFFFFFFFFFFFFFFF) * np.uint64(0x9E3779B97F4A7C15)
+            + np.asarray(i, np.uint64) * np.uint64(0xD1B54A32D192ED03)
+            + np.asarray(q, np.uint64) * np.uint64(0xABC98388FB8FAC03)
+            + np.uint64(stream + 1) * np.uint64(0x8CB92BA72F3D8DD7)
+        )
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        z = z ^ (z >> np.uint64(31))
+    return (z >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
 
 
 def local_rates(
