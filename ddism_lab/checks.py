@@ -119,57 +119,89 @@ def _default_box(settings: Any, sim_cfg: Mapping | None) -> float:
     return best if best > 0 else float(settings.data.x0_amplitude)
 
 
-def clf_check(
-    network: Any, block: Any, cert: Any, box: float, *, n_samples: int, seed: int, chunk: int = 512
-) -> dict:
-    """The sampled network-CLF check over all subsystems (in chunks: memory independent of N)."""
-    from ddism_lab.design.guarantees import check_network_clf
+def clf_check(design: Any, box: float, *, n_samples: int, seed: int, chunk: int = 512) -> dict:
+    """The sampled network-CLF check over all subsystems of every class.
 
-    N = len(block)
-    all_to_all = network.interconnection.kind == "all_to_all"
-    parts = []
-    for lo in range(0, N, chunk):
-        rows = np.arange(lo, min(N, lo + chunk))
-        D, _ = network.coupling_for(block.index[rows])
-        DDt = np.einsum("sap,sbp->sab", D, D)
-        if all_to_all:  # D is the one block of the sum-minus-self operator: D_i = [D D ... D]
-            DDt = DDt * max(network.n_subsystems - 1, 0)
-        sc = block.scalars
-        parts.append(
-            check_network_clf(
-                block.index[rows],
-                block.F[rows],
-                block.P[rows],
-                DDt,
-                sc["rho"][rows],
-                sc["kappa"][rows],
-                cert.Xi[rows],
-                block.ok[rows],
-                network.dictionary,
-                kappa=float(cert.kappa),
-                box=box,
-                n_samples=n_samples,
-                seed=seed,
-            )  # fmt: skip
+    Chunks of ``chunk`` subsystems: memory independent of ``N``. ``design`` is a
+    :class:`~ddism_lab.network_design.NetworkDesign`; subsystem indices are global.
+    """
+    from ddism_lab.design.guarantees import CLFCheck, check_network_clf
+
+    network, cert = design.network, design.certificate
+    one = network.n_classes == 1
+    all_to_all = one and network.interconnection.kind == "all_to_all"
+    summaries = []
+    for k, block in enumerate(design.blocks):
+        gidx = design.global_index(k)
+        dictionary = network.classes[k].dictionary
+        parts = []
+        for lo in range(0, len(block), chunk):
+            rows = np.arange(lo, min(len(block), lo + chunk))
+            D, _ = network.coupling_for(gidx[rows])
+            DDt = np.einsum("sap,sbp->sab", D, D)
+            if all_to_all:  # D is the one block of the sum-minus-self operator: [D D ... D]
+                DDt = DDt * max(network.n_subsystems - 1, 0)
+            sc = block.scalars
+            parts.append(
+                check_network_clf(
+                    gidx[rows],
+                    block.F[rows],
+                    block.P[rows],
+                    DDt,
+                    sc["rho"][rows],
+                    sc["kappa"][rows],
+                    cert.Xi[gidx[rows]],
+                    block.ok[rows],
+                    dictionary,
+                    kappa=float(cert.kappa),
+                    box=box,
+                    n_samples=n_samples,
+                    seed=seed,
+                )
+            )
+        cat = {
+            key: np.concatenate([getattr(p, key) for p in parts])
+            for key in ("max_rate", "network_margin", "iss_margin", "worst_state", "index")
+        }
+        first = parts[0]
+        res = CLFCheck(
+            box=first.box, n_states_sampled=first.n_states_sampled, kappa=first.kappa, **cat
         )
-    first = parts[0]
-    cat = {
-        k: np.concatenate([getattr(p, k) for p in parts])
-        for k in ("max_rate", "network_margin", "iss_margin", "worst_state", "index")
-    }
-    from ddism_lab.design.guarantees import CLFCheck
+        summaries.append(res.to_dict())
+    if len(summaries) == 1:
+        return summaries[0]
+    # several classes: the worst over all of them
+    have = [d for d in summaries if d.get("worst_margin") is not None]
+    out = dict(min(have, key=lambda d: d["worst_margin"])) if have else dict(summaries[0])
+    if have:
+        iss = min(have, key=lambda d: d["worst_iss_margin"])
+        out["worst_iss_margin"] = iss["worst_iss_margin"]
+        out["worst_iss_subsystem"] = iss["worst_iss_subsystem"]
+    out["n_checked"] = int(sum(d["n_checked"] for d in summaries))
+    out["n_violations"] = int(sum(d.get("n_violations") or 0 for d in summaries))
+    out["ok"] = bool(out["n_checked"] > 0 and all(d["ok"] for d in summaries))
+    out["states_per_subsystem"] = [d["states_per_subsystem"] for d in summaries]
+    out["per_class"] = summaries
+    return out
 
-    res = CLFCheck(box=first.box, n_states_sampled=first.n_states_sampled, kappa=first.kappa, **cat)
-    return res.to_dict()
 
-
-def posterior_checks(
-    network: Any, block: Any, cert: Any, settings: Any, plain: Mapping, out_dir: Path | None
-) -> dict:
+def posterior_checks(design: Any, settings: Any, plain: Mapping, out_dir: Path | None) -> dict:
     """Run the configured checks of a designed run; the pipeline's ``metrics["guarantees"]``.
+
+    Parameters
+    ----------
+    design : NetworkDesign
+        The designed network (blocks per class and the certificate).
+    settings : RunSettings
+        The run's validated settings.
+    plain : mapping
+        The plain config (its ``checks`` and ``sim`` groups).
+    out_dir : Path or None
+        Run directory (the equivalent-control figure goes to ``figures/``).
 
     Never raises on a failed check: a failure is reported (``ok: false`` or an ``error``).
     """
+    network, cert = design.network, design.certificate
     cs = CheckSettings.from_config(plain.get("checks"))
     sim_cfg = plain.get("sim") or {}
     out: dict = {}
@@ -179,9 +211,7 @@ def posterior_checks(
             out["clf"] = {"skipped": "the network is not certified: no network rate to check"}
         else:
             box = cs.clf_box if cs.clf_box is not None else _default_box(settings, sim_cfg)
-            out["clf"] = clf_check(
-                network, block, cert, box, n_samples=cs.clf_samples, seed=settings.seed
-            )
+            out["clf"] = clf_check(design, box, n_samples=cs.clf_samples, seed=settings.seed)
         out["clf"]["wall_s"] = time.perf_counter() - t0
         c = out["clf"]
         if c.get("ok") is False and c.get("n_violations"):
@@ -195,16 +225,24 @@ def posterior_checks(
             out["equivalent"] = {"skipped": "sim.enabled is false"}
         elif not cert.certified:
             out["equivalent"] = {"skipped": "the network is not certified"}
+        elif network.n_classes != 1:
+            out["equivalent"] = {"skipped": "heterogeneous network: one class only for now"}
         else:
             t0 = time.perf_counter()
             try:
                 from ddism_lab.equivalent import equivalent_control_run
 
+                figs = out_dir if sim_cfg.get("figures", True) else None
                 out["equivalent"] = equivalent_control_run(
-                    network, block, sim_cfg, cs.equivalent, seed=settings.seed,
-                    kappa=float(cert.kappa), out_dir=out_dir if sim_cfg.get("figures", True) else None,
+                    network,
+                    design.block,
+                    sim_cfg,
+                    cs.equivalent,
+                    seed=settings.seed,
+                    kappa=float(cert.kappa),
+                    out_dir=figs,
                     formats=tuple(sim_cfg.get("figure_formats") or ("png", "pdf")),
-                )  # fmt: skip
+                )
             except Exception as exc:  # noqa: BLE001 - reported, the run's artefacts stay
                 log.warning("equivalent-control check failed: %s", exc)
                 out["equivalent"] = {"error": f"{type(exc).__name__}: {exc}"}

@@ -100,8 +100,8 @@ def test_clf_check_flags_a_broken_design(designed):
 
 def test_clf_check_chunks_and_seeds_are_reproducible(designed):
     r = designed
-    a = clf_check(r.network, r.block, r.certificate, 10.0, n_samples=32, seed=3, chunk=3)
-    b = clf_check(r.network, r.block, r.certificate, 10.0, n_samples=32, seed=3, chunk=512)
+    a = clf_check(r.design, 10.0, n_samples=32, seed=3, chunk=3)
+    b = clf_check(r.design, 10.0, n_samples=32, seed=3, chunk=512)
     assert a == b
 
 
@@ -159,3 +159,15 @@ def test_check_settings_are_validated_with_the_key_named():
         CheckSettings.from_config({"nope": 1})
     with pytest.raises(ConfigError, match="checks.equivalent_horizon"):
         validate_config(compose(["experiment=smoke", "checks.equivalent_horizon=-1"]))
+
+
+def test_clf_check_on_a_heterogeneous_network():
+    """Two classes (n = 2 and n = 3): each class's rates with its own dictionary and D_i."""
+    res = run(compose(["experiment=mixed_ring", "sim.enabled=false", "checks.clf_box=2.0"]))
+    g = res.metrics["guarantees"]
+    assert res.certificate.certified
+    c = g["clf"]
+    assert c["ok"] is True and c["n_checked"] == 40 and c["n_violations"] == 0
+    assert len(c["per_class"]) == 2 and c["states_per_subsystem"] == [68, 72]
+    assert c["worst_margin"] == min(d["worst_margin"] for d in c["per_class"])
+    assert g["equivalent"] == {"skipped": "sim.enabled is false"}

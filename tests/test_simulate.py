@@ -350,7 +350,8 @@ def test_without_ism_the_states_keep_fluctuating(design):
     assert m_iss["rms_last_second"] > 0.05 and not m_iss["converged"]
     assert m_ism["converged"] and m_ism["final_norm_inf"] < 0.02
     assert m_ism["clf_bound_ok"] and m_iss["clf_bound_ok"]
-    assert m_ism["max_abs_sigma_after_first_step"] <= 1.01 * m_ism["sigma_band"]
+    assert m_ism["max_abs_sigma_after_first_step"] <= m_ism["sigma_band"]
+    assert m_ism["status"] == m_iss["status"] == "ok"
     assert m_iss["max_abs_sigma"] == 0.0  # the ISM is off: sigma is reported as zeros
 
 
@@ -367,12 +368,15 @@ def test_paper_networks_with_ism(design, net, box):
     assert not m["diverged"]
     assert m["clf_bound_ok"], (m["clf_max_ratio"], m["clf_floor"])
     band = m["sigma_band"]
-    assert band == pytest.approx(1e-4 * (20.1 + 20.0), rel=1e-3)  # dt |C B| (Theta + Gamma)
+    # dt |C B| (Theta + Gamma), plus dt max |delta| (the sliding mismatch along the run)
+    assert m["sigma_band_nominal"] == pytest.approx(1e-4 * (20.1 + 20.0), rel=1e-3)
+    assert band == pytest.approx(m["sigma_band_nominal"] + 1e-4 * m["sliding_mismatch"])
+    assert m["status"] == "ok", m["message"]
     # Lemma 3 needs sigma' = C B (u_ISM + gamma): the data-based closed loop F Z(x) of eq.
     # transient_new must equal the true one to within the margin eta where x1**2 = 2.5e11;
     # the paper experiments screen their data for ism.region = 5e5 (extended precision)
     assert m["transient_mismatch_x0"] < m["ism_margin"] / 2
-    assert m["max_abs_sigma_after_first_step"] <= 1.01 * band
+    assert m["max_abs_sigma_after_first_step"] <= band
 
 
 @pytest.mark.slow
@@ -385,7 +389,9 @@ def test_fully_connected_from_5e5_converges_in_the_sliding_band(design):
     )  # fmt: skip
     m = r.metrics
     assert m["transient_mismatch_x0"] < m["ism_margin"]
-    assert m["max_abs_sigma_after_first_step"] <= 1.01 * m["sigma_band"]
+    # 4.0113e-3 measured against the nominal 4.0100e-3: the missing term is dt max |delta|
+    assert m["sigma_band_nominal"] < m["max_abs_sigma_after_first_step"] <= m["sigma_band"]
+    assert m["status"] == "ok", m["message"]
     assert m["clf_bound_ok"] and m["converged"] and m["final_norm_inf"] < 0.05
     assert m["V_final"] < 1e-15 * m["V0"]
 
@@ -400,6 +406,8 @@ def test_float64_data_lose_the_band_from_5e5(design):
     m = r.metrics
     assert m["transient_mismatch_x0"] > m["ism_margin"]
     assert m["max_abs_sigma_after_first_step"] > 2 * m["sigma_band"]
+    assert m["status"] == "band_exceeded" and "ISM margin" in m["message"]
+    assert not m["converged"]
 
 
 @pytest.mark.slow
@@ -414,7 +422,7 @@ def test_line_network_converges(design, box, horizon):
     )  # fmt: skip
     m = r.metrics
     assert m["clf_bound_ok"] and m["converged"], (m["final_norm_inf"], m["clf_max_ratio"])
-    assert m["max_abs_sigma_after_first_step"] <= 1.01 * m["sigma_band"]
+    assert m["max_abs_sigma_after_first_step"] <= m["sigma_band"] and m["status"] == "ok"
     assert m["final_norm_inf"] < 0.01
 
 
@@ -482,3 +490,227 @@ def test_simulate_from_config_runs_scenarios_streams_and_writes_figures(design, 
     assert not math.isnan(m["V0"])
     off = simulate_from_config(res.network, res.block, res.certificate, {"enabled": False}, seed=0)
     assert off["scenarios"] == {} and off["figures"] == []
+
+
+# ------------------------------------------------------------------ truthful statuses
+def _string_plant(N: int, *, gains=(-20.0, -8.0), theta: float = 7.05):
+    """A plant and dictionary written only as config strings (n=2, m=1) with a controller
+    that cancels the nonlinear terms (as a design would), on a ring of N."""
+    spec = PlantSpec.from_config(
+        {"f": ["x2", "-2*x1 + x1**3 - sin(x2)"], "B": [[0.0], [1.0]],
+         "gamma": ["5*sin(60*t) + 2*cos(37*t)"], "gamma_bound": 7.0},
+        key="plant",
+    )  # fmt: skip
+    d = Dictionary.from_config({"kind": "custom", "terms": ["x1**3", "sin(x2)"], "n_states": 2})
+    A = np.zeros((2, d.n_features))
+    A[0, 1], A[1, 0] = 1.0, -2.0
+    A[1, d.index("x1**3")], A[1, d.index("sin(x2)")] = 1.0, -1.0
+    K = -A[1].copy()
+    K[:2] += gains
+    block = DesignBlock.empty(np.arange(N), 2, 1, d.n_features)
+    block.K[:] = K
+    block.F[:] = A + np.array([[0.0], [1.0]]) @ K[None]
+    block.C[:] = [[1.0, 1.0]]
+    block.B_hat[:] = [[0.0], [1.0]]
+    block.P[:] = np.eye(2)
+    block.scalars["Theta"][:] = theta
+    return Network(spec, d, ring(N, 0.01), np.array([[0.0, 1.0], [1.0, 0.0]])), block
+
+
+def test_a_scenario_that_leaves_its_guarantees_says_so(caplog):
+    net, block = _string_plant(20)
+    kw = dict(x0=1.0, horizon=0.2, engine="numpy")
+    ok = simulate(net, block, **kw).metrics
+    assert ok["status"] == "ok" and ok["max_abs_sigma_after_first_step"] <= ok["sigma_band"]
+    # Theta below Gamma: the ISM cannot hold the band
+    weak = simulate(*_string_plant(20, theta=1.0), **kw)
+    assert weak.status == "band_exceeded" and weak.metrics["status"] == "band_exceeded"
+    assert "exceeds the band" in weak.message and not weak.metrics["converged"]
+    # poles near -1e5 at dt = 1e-4: the step is unstable for the closed loop
+    with caplog.at_level("WARNING", logger="ddism_lab"):
+        stiff = simulate(*_string_plant(20, gains=(-1e9, -1e5)), **kw)
+    assert stiff.status in ("stiff", "diverged") and "unstable for the closed loop" in stiff.message
+    assert any("expect status 'stiff'" in r.getMessage() for r in caplog.records)
+    assert stiff.metrics["step_amplification"] >= 1 and stiff.metrics["stiff_subsystems"] == 20
+    # a state that turns NaN/inf never reports max |sigma| = 0
+    nan = simulate(net, block, x0=1e200, horizon=0.01, engine="numpy")
+    assert nan.status == "diverged" and nan.metrics["max_abs_sigma"] == math.inf
+    assert nan.metrics["max_abs_sigma_after_first_step"] == math.inf
+
+
+def test_a_start_outside_the_ism_region_warns_before_it_runs(caplog):
+    net, block = _string_plant(10)
+    with caplog.at_level("WARNING", logger="ddism_lab"):
+        simulate(net, block, x0=2.0, horizon=1e-3, engine="numpy", ism_region=1.0)
+    assert any("starts outside ism.region" in r.getMessage() for r in caplog.records)
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="ddism_lab"):
+        simulate(net, block, x0=0.5, horizon=1e-3, engine="numpy", ism_region=1.0)
+    assert not any("ism.region" in r.getMessage() for r in caplog.records)
+
+
+def test_the_band_includes_the_sliding_mismatch_between_samples():
+    """With h = 2 dt sigma is measured with zeta on its segment and stays in the band."""
+    net, block = _string_plant(20)
+    for engine in ("numpy", "numba"):
+        m = simulate(
+            net, block, x0=1.0, horizon=0.2, control_period=2e-4, engine=engine
+        ).metrics
+        assert m["status"] == "ok", m["message"]
+        assert m["sliding_mismatch"] > 0 and m["sigma_band"] > m["sigma_band_nominal"]
+        assert m["max_abs_sigma_after_first_step"] <= m["sigma_band"]
+
+
+def test_chunks_reach_the_recorders_while_each_scenario_runs():
+    """With sim.n_jobs=2 both scenarios stream: their chunks interleave, and the first chunk
+    of each arrives long before simulate_from_config returns."""
+    import time
+
+    net, block = _string_plant(40)
+    arrivals: list[tuple[str, float, float]] = []
+
+    def recorder(chunk: SimChunk) -> None:
+        arrivals.append((chunk.scenario, float(chunk.t[-1]), time.perf_counter()))
+
+    cfg = {
+        "engine": "numpy", "n_jobs": 2, "horizon": 0.4, "block_steps": 200, "figures": False,
+        "progress": False,
+        "scenarios": [{"name": "a", "controller": "ism"}, {"name": "b", "controller": "ism"}],
+    }  # fmt: skip
+    t0 = time.perf_counter()
+    out = simulate_from_config(net, block, None, cfg, seed=0, callbacks=[recorder])
+    t_end = time.perf_counter()
+    assert {out["scenarios"][k]["status"] for k in "ab"} == {"ok"}
+    names = [a[0] for a in arrivals]
+    assert names.count("a") == names.count("b") == 20  # one chunk per block
+    # interleaved: b's first chunk came before a's last (the old replay sent a, then b)
+    assert names.index("b") < len(names) - 1 - names[::-1].index("a")
+    for k in "ab":
+        times = [a[2] for a in arrivals if a[0] == k]
+        ts = [a[1] for a in arrivals if a[0] == k]
+        assert ts == sorted(ts)  # each scenario in time order
+        loop = out["scenarios"][k]["wall_s"]
+        assert times[0] - t0 < (t_end - t0) - 0.5 * loop, (times[0] - t0, t_end - t0, loop)
+
+
+def test_progress_lines_in_simulated_seconds(capsys):
+    net, block = _string_plant(10)
+    cfg = {"engine": "numpy", "horizon": 0.05, "block_steps": 50, "figures": False,
+           "scenarios": [{"name": "ism", "controller": "ism"}]}  # fmt: skip
+    simulate_from_config(net, block, None, cfg, seed=0)
+    err = capsys.readouterr().err.splitlines()
+    # one line per tenth of the horizon at most (a chunk every 5 ms; recorded every 1 ms)
+    assert err[0] == "sim ism: 0.009/0.05 s simulated (18%)"
+    assert err[1] == "sim ism: 0.014/0.05 s simulated (28%)" and len(err) == 9
+    assert err[-1] == "sim ism: done (0.05 s simulated, status ok)"
+
+
+# ------------------------------------------------------------------ networks of classes
+class _Class:
+    def __init__(self, name, plant, dictionary, members):
+        self.name, self.plant, self.dictionary = name, plant, dictionary
+        self.members = np.asarray(members, np.int64)
+
+
+class _ClassRing:
+    """A network described by classes (the interface simulate() takes): a ring whose
+    coupling block from a sender of class b to a receiver of class a is 0.01 Pi_ab (the
+    rectangular identity)."""
+
+    def __init__(self, classes, N):
+        self.classes, self.n_subsystems = classes, N
+
+    def coupling_matrix(self):
+        import scipy.sparse as sps
+
+        cls_of = np.empty(self.n_subsystems, np.int64)
+        pos = np.empty(self.n_subsystems, np.int64)
+        sizes = [c.members.size * c.plant.n_states for c in self.classes]
+        off = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        start = np.empty(self.n_subsystems, np.int64)
+        for k, c in enumerate(self.classes):
+            cls_of[c.members], pos[c.members] = k, np.arange(c.members.size)
+            start[c.members] = off[k] + np.arange(c.members.size) * c.plant.n_states
+        rr, cc, vv = [], [], []
+        N = self.n_subsystems
+        for i in range(N):
+            for j in ((i - 1) % N, (i + 1) % N):
+                na = self.classes[cls_of[i]].plant.n_states
+                nb = self.classes[cls_of[j]].plant.n_states
+                for a in range(min(na, nb)):
+                    rr.append(start[i] + a)
+                    cc.append(start[j] + a)
+                    vv.append(0.01)
+        return sps.csr_matrix((vv, (rr, cc)), shape=(off[-1], off[-1])), off
+
+
+def _three_state_class(S: int):
+    """A 3-state, 2-input class from config strings with a cancelling controller."""
+    spec = PlantSpec.from_config(
+        {"f": ["x2 - x1", "x1*x3 + sin(x1)", "-x3 + x2**2"], "B": [[0, 0], [1, 0], [0, 1]],
+         "gamma": ["3*sin(40*t)", "3*cos(20*t)"], "gamma_bound": 4.25},
+        key="plant",
+    )  # fmt: skip
+    d = Dictionary.from_config(
+        {"kind": "custom", "terms": ["x1*x3", "sin(x1)", "x2**2"], "n_states": 3}
+    )
+    A = np.zeros((3, d.n_features))
+    A[0, 0], A[0, 1], A[2, 2] = -1.0, 1.0, -1.0
+    A[1, d.index("x1*x3")] = A[1, d.index("sin(x1)")] = A[2, d.index("x2**2")] = 1.0
+    K = np.zeros((2, d.n_features))
+    K[0, :3] = [-2.0, -5.0, 0.0]
+    K[0, d.index("x1*x3")] = K[0, d.index("sin(x1)")] = -1.0
+    K[1, 2], K[1, d.index("x2**2")] = -3.0, -1.0
+    B = np.asarray(spec.B, float)
+    block = DesignBlock.empty(np.arange(S), 3, 2, d.n_features)
+    block.K[:], block.F[:] = K, A + B @ K
+    block.C[:] = [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    block.B_hat[:] = B
+    block.P[:] = np.eye(3)
+    block.scalars["Theta"][:] = 4.3
+    return spec, d, block
+
+
+def _mixed_ring(N: int):
+    half = N // 2
+    net2, block2 = _string_plant(half)
+    spec3, d3, block3 = _three_state_class(N - half)
+    classes = [
+        _Class("two", net2.plant, net2.dictionary, np.arange(0, N, 2)),
+        _Class("three", spec3, d3, np.arange(1, N, 2)),
+    ]
+    return _ClassRing(classes, N), [block2, block3]
+
+
+@pytest.mark.parametrize(
+    "integrator", ["euler", pytest.param("rk4", marks=pytest.mark.slow)]
+)
+def test_networks_of_classes_run_in_the_fused_kernel_and_agree_with_numpy(integrator):
+    net, blocks = _mixed_ring(24)
+    kw = dict(x0=1.0, horizon=0.05, representatives=[0, 1, 5], integrator=integrator,
+              perturbation={"kind": "random", "hold": 2e-3}, control_period=2e-4)  # fmt: skip
+    got = {}
+    for engine in ("numpy", "numba"):
+        chunks: list[SimChunk] = []
+        got[engine] = (simulate(net, blocks, engine=engine, callbacks=[chunks.append], **kw), chunks)
+    (a, ca), (b, cb) = got["numpy"], got["numba"]
+    assert a.status == b.status == "ok", (a.message, b.message)
+    assert a.x_final.shape == (24, 3) and np.isnan(a.x_final[0::2, 2]).all()
+    # to rounding (the discontinuous ISM law amplifies the last bits over the run)
+    tol = 1e-9 * np.nanmax(np.abs(a.x_final))
+    np.testing.assert_allclose(b.x_final, a.x_final, rtol=0, atol=tol)
+    np.testing.assert_allclose(b.zeta_final, a.zeta_final, rtol=0, atol=tol)
+    for key in ("V_final", "max_abs_sigma", "sliding_mismatch", "control_effort", "clf_floor"):
+        assert b.metrics[key] == pytest.approx(a.metrics[key], rel=1e-8, abs=1e-15), key
+    xa, xb = _collect(ca)["x"], _collect(cb)["x"]
+    assert np.isnan(xa[:, 0, 2]).all() and np.isfinite(xa[:, 1]).all()  # 2-state rep padded
+    np.testing.assert_allclose(xb, xa, rtol=0, atol=tol)
+    # each class draws x(0) as it would alone (per subsystem index, with its own n)
+    x0 = draw_initial_states(24, 3, 1.0, seed=0)
+    assert np.array_equal(_collect(ca)["x"][0, 1], x0[1])
+
+
+def test_a_class_network_needs_one_block_per_class():
+    net, blocks = _mixed_ring(8)
+    with pytest.raises(SimulationError, match="one design block per class"):
+        simulate(net, blocks[:1], x0=1.0, horizon=1e-3)
