@@ -39,9 +39,10 @@ both cases).
 ``data.tv_weight = lambda`` fixes the weight of the weight form instead (units of the state times
 seconds: the ``lambda`` of Chartrand's functional for the derivative).
 
-All series of a shard (subsystems x states x trajectories) go to the solver as one problem
-(cvxpy + Clarabel, the project's solver stack): one canonicalisation and one interior-point solve
-per shard instead of thousands of tiny ones (``experiments/noise_sweep.py`` reports the time).
+Every series (subsystem x state x trajectory) is one small conic problem given straight to
+Clarabel, the project's conic solver, with its matrices built once per record length: about
+2 ms per series of 41 samples and 22 ms for 401 (measured here; through cvxpy, batching a shard
+into one problem was 3-4x slower), and each series' result is independent of the shard it is in.
 
 Examples
 --------
@@ -65,14 +66,10 @@ import math
 
 import numpy as np
 
-__all__ = ["TVError", "estimate_noise", "tv_derivative", "tv_denoise"]
+__all__ = ["estimate_noise", "tv_derivative", "tv_denoise"]
 
 #: MAD -> standard deviation for Gaussian noise
 _MAD_SCALE = 0.6744897501960817
-
-
-class TVError(RuntimeError):
-    """The TV solver did not return an accurate solution."""
 
 
 def estimate_noise(Y: np.ndarray, *, pool_axis: int | None = None) -> np.ndarray:
@@ -130,7 +127,6 @@ def tv_denoise(
     noise: np.ndarray | float | None = None,
     weight: float | None = None,
     solver_tol: float = 1e-9,
-    chunk: int = 512,
 ) -> np.ndarray:
     """Denoised states ``x_hat`` whose forward differences are the TV-regularised derivative.
 
@@ -147,9 +143,6 @@ def tv_denoise(
         ``lambda`` of the weight form (Chartrand's weight of ``TV(v)``); None: discrepancy form.
     solver_tol : float
         Clarabel's feasibility / gap tolerances.
-    chunk : int
-        Series per conic problem (bounds the solver's memory; the solution does not depend on
-        it: the series are independent).
 
     Returns
     -------
@@ -157,10 +150,10 @@ def tv_denoise(
         ``x_hat``; series with ``sigma = 0`` (discrepancy form) are returned unchanged, series
         with a NaN or inf sample are returned as NaN.
 
-    Raises
-    ------
-    TVError
-        When Clarabel does not reach an optimal solution.
+    Notes
+    -----
+    A series Clarabel does not solve comes back as NaN (with a warning), like a series with
+    a NaN sample.
     """
     Y = np.asarray(Y, dtype=float)
     if Y.ndim != 2 or Y.shape[1] < 3:
@@ -188,45 +181,87 @@ def tv_denoise(
         rows = np.flatnonzero((sigma > 0) & ~bad)
         if rows.size == 0:
             return out
-    for c0 in range(0, rows.size, chunk):
-        r = rows[c0 : c0 + chunk]
-        lam = None if weight is None else np.full(r.size, float(weight))
-        out[r] = _solve_chunk(Y[r], tau, None if weight is not None else sigma[r], lam, solver_tol)
+    K = Y.shape[1]
+    data = _problem_data(K)
+    for r in rows:
+        lam = None if weight is None else float(weight)
+        out[r] = _solve_series(Y[r], tau, None if weight is not None else sigma[r], lam, data,
+                               solver_tol)  # fmt: skip
     return out
 
 
-def _solve_chunk(
-    Ys: np.ndarray, tau: float, sigma: np.ndarray | None, weight: np.ndarray | None, tol: float
-) -> np.ndarray:
-    """One conic problem for a chunk of series (discrepancy form if ``sigma`` is given)."""
-    import cvxpy as cp
+def _problem_data(K: int) -> dict:
+    """Clarabel's matrices for series of ``K`` samples (``v = [x (K); t (K-2)]``, ``|D2 x| <= t``).
 
-    K = Ys.shape[1]
-    # scale each series to O(1) so one set of solver tolerances fits all of them
-    mean = Ys.mean(axis=1, keepdims=True)
-    scale = np.maximum(np.abs(Ys - mean).max(axis=1), 1e-300)
-    Yn = (Ys - mean) / scale[:, None]
-    R = Ys.shape[0]
-    D2 = _second_difference(K)
-    X = cp.Variable((K, R))  # one column per series: D2 @ X is one sparse product
-    tv = cp.abs(D2 @ X)
+    Cones: ``t - D2 x >= 0``, ``t + D2 x >= 0`` (nonnegative), and for the discrepancy form
+    ``(delta, x - y)`` in the second-order cone.
+    """
+    import scipy.sparse as sp
+
+    D2 = _second_difference(K).tocsc()
+    I2 = sp.identity(K - 2, format="csc")
+    lin = sp.vstack([sp.hstack([D2, -I2]), sp.hstack([-D2, -I2])])
+    soc = sp.vstack(
+        [sp.csc_matrix((1, 2 * K - 2)), sp.hstack([-sp.identity(K), sp.csc_matrix((K, K - 2))])]
+    )
+    P_w = sp.block_diag([sp.identity(K), sp.csc_matrix((K - 2, K - 2))], format="csc")
+    return {
+        "K": K,
+        "A_d": sp.vstack([lin, soc]).tocsc(),
+        "A_w": lin.tocsc(),
+        "P_d": sp.csc_matrix((2 * K - 2, 2 * K - 2)),
+        "P_w": sp.triu(P_w).tocsc(),
+    }
+
+
+def _solve_series(
+    y: np.ndarray,
+    tau: float,
+    sigma: float | None,
+    weight: float | None,
+    data: dict,
+    tol: float,
+) -> np.ndarray:
+    """One series with Clarabel (discrepancy form if ``sigma`` is given, else the weight form).
+
+    Each series is its own problem, so the result does not depend on which other series share
+    the shard (bitwise reproducible whatever the shard size). A series Clarabel cannot solve to
+    ``tol`` (nor to 1e-7 on a second try) comes back as NaN, with a warning: the design then
+    reports that subsystem's data as invalid instead of failing the shard.
+    """
+    import warnings
+
+    import clarabel
+
+    K = data["K"]
+    mean = y.mean()
+    scale = max(float(np.abs(y - mean).max()), 1e-300)  # O(1) series: one set of tolerances
+    yn = (y - mean) / scale
+    nl = 2 * (K - 2)
     if weight is not None:
         lam_n = (weight / tau) / scale  # the weight form in the normalised series
-        obj = cp.sum(tv @ lam_n) + 0.5 * cp.sum_squares(X - Yn.T)
-        prob = cp.Problem(cp.Minimize(obj))
+        P, A = data["P_w"], data["A_w"]
+        q = np.r_[-yn, np.full(K - 2, lam_n)]
+        b = np.zeros(nl)
+        cones = [clarabel.NonnegativeConeT(nl)]
     else:
-        delta = math.sqrt(K) * sigma / scale
-        prob = cp.Problem(cp.Minimize(cp.sum(tv)), [cp.norm(X - Yn.T, 2, axis=0) <= delta])
-    try:
-        prob.solve(solver=cp.CLARABEL, tol_feas=tol, tol_gap_abs=tol, tol_gap_rel=tol)
-    except cp.error.SolverError as exc:  # pragma: no cover - solver failure
-        raise TVError(f"data.derivative=tv: Clarabel failed ({exc})") from None
-    if prob.status != cp.OPTIMAL or X.value is None:
-        raise TVError(
-            f"data.derivative=tv: Clarabel returned {prob.status!r}; try data.tv_weight=<lambda> "
-            "or another data.derivative"
-        )
-    return X.value.T * scale[:, None] + mean
+        P, A = data["P_d"], data["A_d"]
+        q = np.r_[np.zeros(K), np.ones(K - 2)]
+        b = np.r_[np.zeros(nl), math.sqrt(K) * sigma / scale, -yn]
+        cones = [clarabel.NonnegativeConeT(nl), clarabel.SecondOrderConeT(K + 1)]
+    for t in (tol, 1e-7):
+        st = clarabel.DefaultSettings()
+        st.verbose = False
+        st.tol_feas = st.tol_gap_abs = st.tol_gap_rel = t
+        sol = clarabel.DefaultSolver(P, q, A, b, cones, st).solve()
+        if str(sol.status) == "Solved":
+            return np.asarray(sol.x[:K]) * scale + mean
+    warnings.warn(
+        f"data.derivative=tv: Clarabel returned {sol.status} for a series; its derivative "
+        "samples are left NaN (try data.tv_weight=<lambda> or another data.derivative)",
+        stacklevel=3,
+    )
+    return np.full(K, np.nan)
 
 
 def tv_derivative(

@@ -131,3 +131,15 @@ def test_collection_with_tv_is_close_to_exact_derivatives():
         )
         err[est] = float(np.sqrt(np.mean((ds.Xdot - exact.Xdot) ** 2)))
     assert err["tv"] < 0.7 * err["forward"], err
+
+
+def test_each_series_is_independent_of_its_batch():
+    """Same numbers whatever the shard: a series alone and among others, bitwise."""
+    _, x, _ = _signal()
+    rng = np.random.default_rng(7)
+    Y = x[None, :] + 1e-3 * rng.standard_normal((6, x.size))
+    both = tv_derivative(Y, TAU)
+    alone = np.vstack([tv_derivative(Y[k : k + 1], TAU) for k in range(6)])
+    assert np.array_equal(both, alone, equal_nan=True)
+    w = tv_derivative(Y, TAU, weight=1e-3)
+    assert np.array_equal(w[2:3], tv_derivative(Y[2:3], TAU, weight=1e-3), equal_nan=True)
