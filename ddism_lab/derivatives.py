@@ -19,12 +19,12 @@ noise-free record (``delta = 0``) gives back the forward differences exactly.
 The weight is chosen from the data by Morozov's discrepancy principle: the fit may deviate from
 the samples by no more than the noise, ``delta^2 = K sigma^2`` over ``K`` samples. Its
 Lagrange multiplier is the ``lambda`` of the weight form, so no search over ``lambda`` is needed:
-one conic solve per shard. ``sigma`` is
+one conic solve per series. ``sigma`` is
 
 * ``data.tv_noise`` when given (a known sensor noise level), else
 * estimated from the data: the median absolute deviation of the second differences of the
-  samples of both trajectories of the same state component, ``sigma = MAD / 0.6745 / sqrt(6)``
-  (robust to the sparse kinks a held input puts in ``x``). This is an *upper* estimate: the
+  series' samples, ``sigma = MAD / 0.6745 / sqrt(6)`` (robust to the sparse kinks a held input
+  puts in ``x``; :func:`estimate_noise` can pool series that share a sensor). This is an *upper* estimate: the
   second differences also hold the signal's own curvature ``tau^2 x''`` and, where the input
   switches at every sample, its jumps ``tau B (u_k+1 - u_k)``, so with such data and little noise
   the estimate is set by the signal and the principle over-smooths -- give ``data.tv_noise``, or
@@ -41,8 +41,8 @@ seconds: the ``lambda`` of Chartrand's functional for the derivative).
 
 Every series (subsystem x state x trajectory) is one small conic problem given straight to
 Clarabel, the project's conic solver, with its matrices built once per record length: about
-2 ms per series of 41 samples and 22 ms for 401 (measured here; through cvxpy, batching a shard
-into one problem was 3-4x slower), and each series' result is independent of the shard it is in.
+1-2 ms per series of 42 samples and 14-22 ms for 401 on this machine (batching a shard into one
+cvxpy problem was 3-4x slower), and each series' result is independent of the shard it is in.
 
 Examples
 --------
