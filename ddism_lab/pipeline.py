@@ -253,7 +253,7 @@ def _simulate_one_class(design: NetworkDesign, settings: RunSettings, out, rec):
     network, cert = design.network, design.certificate
     result = simulate_from_config(
         network, design.block, cert, settings.sim, seed=settings.seed, callbacks=sinks,
-        ism_region=settings.ism.region,
+        ism_region=settings.design.ism.region,
     )  # fmt: skip
     if collector is None:
         return result, None

@@ -106,12 +106,14 @@ def _run_in_workers(
     """Run the jobs in ``n_jobs`` worker processes; drain their chunks here as they come."""
     import multiprocessing
 
-    from joblib.externals.loky import get_reusable_executor
+    from joblib.executor import get_memmapping_executor
 
     manager = multiprocessing.Manager()
     try:
         chunks = manager.Queue()
-        executor = get_reusable_executor(max_workers=n_jobs)
+        # joblib's own reusable executor: the workers joblib's loky backend keeps warm (a bare
+        # loky executor would replace joblib's singleton with one of another class)
+        executor = get_memmapping_executor(n_jobs)
         futures = {job.scenario.name: executor.submit(_worker, job, chunks) for job in jobs}
 
         def deliver(chunk: SimChunk) -> None:
