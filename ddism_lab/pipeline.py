@@ -140,6 +140,9 @@ def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
     _write_metrics(out, metrics)  # the simulation's results (figures pending)
     if draw is not None:
         metrics["sim"]["figures"] = draw()
+    from ddism_lab.checks import posterior_checks  # the guarantees checked, not only simulated
+
+    metrics["guarantees"] = posterior_checks(design, settings, plain, out)
     _finish(out, metrics)  # metrics.json with the figures, COMPLETE
     return RunResult(metrics, design, out, lines)
 

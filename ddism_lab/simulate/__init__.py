@@ -114,7 +114,13 @@ interface) - ``engines`` (numba kernel, numpy reference) - ``loop`` (:func:`simu
 from worker processes).
 """
 
-from ddism_lab.simulate.bounds import clf_floor, ism_margin, sigma_band, transient_mismatch
+from ddism_lab.simulate.bounds import (
+    clf_floor,
+    ism_margin,
+    sigma_band,
+    sigma_band_of,
+    transient_mismatch,
+)
 from ddism_lab.simulate.cache import _load_kernel_module
 from ddism_lab.simulate.codegen import _generate_module_source, _KernelSpec
 from ddism_lab.simulate.loop import SimResult, simulate
@@ -147,6 +153,7 @@ __all__ = [
     "draw_initial_states",
     "ism_margin",
     "sigma_band",
+    "sigma_band_of",
     "simulate",
     "simulate_from_config",
     "transient_mismatch",
