@@ -762,3 +762,12 @@ def test_a_killed_run_keeps_each_scenario_up_to_about_a_second_before_the_kill(t
     for name, t_seen in seen.items():
         times = [m.log_time * 1e-9 for m in log.messages if m.topic == f"/{name}/network/summary"]
         assert times and max(times) >= t_seen - 1.5, (name, t_seen, max(times, default=None))
+
+
+def test_figure_titles_say_when_a_scenario_left_its_guarantees():
+    from ddism_lab.figures import _title
+
+    meta = {"controller": "ism", "N": 4, "x0_box": [-1.0, 1.0]}
+    assert "[" not in _title("ring", {**meta, "status": "ok"}, "ism")
+    assert _title("ring", {**meta, "status": "band_exceeded"}, "ism").endswith("[BAND EXCEEDED]")
+    assert _title("ring", {**meta, "status": "stiff"}, "ism").endswith("[STIFF]")

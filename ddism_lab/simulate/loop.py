@@ -184,14 +184,19 @@ def simulate(
         ``clf_bound_ok`` (None without ``kappa``), ``clf_floor``, ``clf_max_ratio``
         (max of ``V / (V0 e^{-kappa t} + floor)``), ``max_abs_sigma``,
         ``max_abs_sigma_after_first_step`` (from the first controller update on; equal when
-        ``sigma(0) = 0``), ``sigma_band`` (max of :func:`sigma_band`), ``rms_last_second``
+        ``sigma(0) = 0``; ``inf`` when the state turned NaN/inf), ``sigma_band`` (the band the
+        sampled loop holds: ``sigma_band_nominal``, the max of :func:`sigma_band`, plus ``h``
+        times ``sliding_mismatch``, the max of the sliding mismatch ``|delta|`` along the run),
+        ``step_amplification`` and ``stiff_subsystems`` (see
+        :func:`~ddism_lab.simulate.bounds.step_amplification`), ``rms_last_second``
         (RMS of all state components over the last second, every step), ``control_effort``
         (``(1/N) int sum_i |u_i|^2 dt``), ``max_abs_gamma`` (over the recorded steps),
         ``transient_mismatch_x0`` and
         ``ism_margin`` (max of :func:`transient_mismatch` at ``x(0)`` and min of
         :func:`ism_margin`: the band can only hold while the first stays below the second),
         ``steps``, ``wall_s``, ``compile_s`` (kernel compile/load, inside ``wall_s``),
-        ``subsystem_steps_per_s`` (excluding it), ``converged``, ``diverged``, ``status``,
+        ``subsystem_steps_per_s`` (excluding it), ``converged``, ``diverged``, ``status``
+        (``ok``, ``band_exceeded``, ``stiff`` or ``diverged``; see the package docstring),
         ``message`` and the run settings.
 
     Raises
