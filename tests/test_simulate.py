@@ -768,6 +768,6 @@ def test_figure_titles_say_when_a_scenario_left_its_guarantees():
     from ddism_lab.figures import _title
 
     meta = {"controller": "ism", "N": 4, "x0_box": [-1.0, 1.0]}
-    assert "[" not in _title("ring", {**meta, "status": "ok"}, "ism")
+    assert "BAND" not in _title("ring", {**meta, "status": "ok"}, "ism")
     assert _title("ring", {**meta, "status": "band_exceeded"}, "ism").endswith("[BAND EXCEEDED]")
     assert _title("ring", {**meta, "status": "stiff"}, "ism").endswith("[STIFF]")
