@@ -771,3 +771,25 @@ def test_figure_titles_say_when_a_scenario_left_its_guarantees():
     assert "BAND" not in _title("ring", {**meta, "status": "ok"}, "ism")
     assert _title("ring", {**meta, "status": "band_exceeded"}, "ism").endswith("[BAND EXCEEDED]")
     assert _title("ring", {**meta, "status": "stiff"}, "ism").endswith("[STIFF]")
+
+
+def test_progress_on_a_terminal_draws_one_bar_per_scenario():
+    import io
+
+    from ddism_lab.simulate.progress import ScenarioProgress
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    out = Tty()
+    z = np.zeros((1, 1, 2))
+    with ScenarioProgress({"a": 2.0, "b": 1.0}, stream=out) as p:
+        for name, t in (("a", 0.5), ("b", 0.5), ("a", 2.0)):
+            p(SimChunk(name, np.array([t]), np.array([1]), np.array([0]), z, z[..., :1],
+                       z[..., :1], {}))  # fmt: skip
+        p.finish("a", "ok", 2.0)
+        p.finish("b", "band_exceeded", 0.7)
+    text = out.getvalue()
+    assert "sim a" in text and "sim b" in text and "s simulated" in text
+    assert "band_exceeded" in text and "2/2 s" in text

@@ -78,7 +78,7 @@ class ScenarioProgress:
                 mininterval=0.5,
                 leave=True,
                 bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.3g}/{total:.3g} s simulated "
-                "[{elapsed}<{remaining}]",
+                "[{elapsed}<{remaining}{postfix}]",
             )
             self.bars[name] = bar
         return bar
