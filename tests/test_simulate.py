@@ -696,6 +696,10 @@ def test_networks_of_classes_run_in_the_fused_kernel_and_agree_with_numpy(integr
         got[engine] = (simulate(net, blocks, engine=engine, callbacks=[chunks.append], **kw), chunks)
     (a, ca), (b, cb) = got["numpy"], got["numba"]
     assert a.status == b.status == "ok", (a.message, b.message)
+    per_class = a.metrics["final_norm_inf_per_class"]
+    assert set(per_class) == {"two", "three"} and max(per_class.values()) == pytest.approx(
+        a.metrics["final_norm_inf"]
+    )
     assert a.x_final.shape == (24, 3) and np.isnan(a.x_final[0::2, 2]).all()
     # to rounding (the discontinuous ISM law amplifies the last bits over the run)
     tol = 1e-9 * np.nanmax(np.abs(a.x_final))

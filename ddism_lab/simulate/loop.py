@@ -685,6 +685,11 @@ def _summarise(
         "status": status,
         "message": message,
     }
+    if len(ctx.classes) > 1:  # a network of classes: the final state of each
+        with np.errstate(invalid="ignore"):
+            metrics["final_norm_inf_per_class"] = {
+                c.name: float(np.max(np.abs(st.X[c.rows, : c.n]))) for c in ctx.classes
+            }
     return SimResult(run.scenario, run.controller, metrics, Xf, zeta_f, status, message)
 
 
