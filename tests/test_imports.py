@@ -196,3 +196,35 @@ def test_the_walker_finds_a_planted_circle(tmp_path):
     assert g["pkg.d"] == {"pkg.a": [1]}
     assert circles(g) == [["pkg.a", "pkg.b", "pkg.sub", "pkg.sub.c"]]
     assert "pkg.sub.c -> pkg.a (line 1)" in describe(g, circles(g)[0])
+
+
+def _reach(graph: dict, start: str) -> set[str]:
+    seen, todo = set(), [start]
+    while todo:
+        for w in graph[todo.pop()]:
+            if w not in seen:
+                seen.add(w)
+                todo.append(w)
+    return seen
+
+
+@pytest.mark.parametrize(
+    ("source", "forbidden", "why"),
+    [
+        ("ddism_lab.design", ("ddism_lab.plant", "ddism_lab.data", "ddism_lab.network",
+                              "ddism_lab.simulate"), "the designer never sees the plant"),
+        ("ddism_lab.network", ("ddism_lab.config", "ddism_lab.pipeline", "ddism_lab.simulate"),
+         "the network model sits below the settings and the stages"),
+        ("ddism_lab.topology", ("ddism_lab.network", "ddism_lab.config", "ddism_lab.plant"),
+         "an interconnection knows no subsystem"),
+    ],
+)  # fmt: skip
+def test_layers_are_kept(source, forbidden, why):
+    """ARCHITECTURE.md's walls, followed through every import (not only the direct ones)."""
+    starts = [m for m in GRAPH if m == source or m.startswith(source + ".")]
+    assert starts
+    for m in starts:
+        bad = sorted(
+            r for r in _reach(GRAPH, m) if any(r == f or r.startswith(f + ".") for f in forbidden)
+        )
+        assert not bad, f"{m} reaches {bad}: {why}"
