@@ -38,7 +38,7 @@ import numpy as np
 
 from ddism_lab.recorders.base import SimChunk
 
-__all__ = ["ChunkCollector", "Trajectory", "make_figures", "class_figures", "PAPER_STYLE"]
+__all__ = ["ChunkCollector", "Trajectory", "make_figures", "PAPER_STYLE"]
 
 PAPER_STYLE: dict[str, object] = {
     "font.family": "serif",
@@ -289,44 +289,3 @@ def make_figures(
             fig = _lyapunov_figure(trajs, metrics, network_name)
             paths += _save(fig, out, "lyapunov", formats)
     return paths
-
-
-def class_figures(
-    results: Mapping[str, dict],
-    class_names: Sequence[str],
-    out_dir: str | Path,
-    formats: Sequence[str] = ("png", "pdf"),
-) -> list[str]:
-    """``V(x(t)) / V(x(0))`` (log axis) and ``max_i |x_i(t)|`` per class, one figure per scenario.
-
-    For networks of several classes (their traces come from
-    :func:`ddism_lab.simulate_classes.simulate_classes`); written to
-    ``out_dir/figures/classes_<scenario>.<fmt>``.
-    """
-    from matplotlib.figure import Figure
-
-    out = Path(out_dir) / "figures"
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for name, r in results.items():
-        tr = r.get("trace") or {}
-        if not tr.get("t"):
-            continue
-        t = np.asarray(tr["t"])
-        fig = Figure(figsize=(9, 3.2))
-        ax = fig.subplots(1, 2)
-        ax[0].semilogy(t, np.asarray(tr["V"]) / r["V0"], label="V(x(t)) / V(x(0))")
-        ax[0].semilogy(t, np.exp(-r["kappa"] * t), "--", label=r"$e^{-\kappa t}$")
-        ax[0].set(xlabel="t (s)", title=f"{name}: network CLF")
-        ax[0].legend()
-        mx = np.asarray(tr["max_abs_x"])
-        for k, cname in enumerate(class_names):
-            ax[1].semilogy(t, mx[:, k], label=cname)
-        ax[1].set(xlabel="t (s)", ylabel=r"max$_i$ |x$_i$(t)|", title="per class")
-        ax[1].legend()
-        fig.tight_layout()
-        for fmt in formats:
-            p = out / f"classes_{name}.{fmt}"
-            fig.savefig(p, dpi=150)
-            written.append(str(p))
-    return written

@@ -225,10 +225,7 @@ def _simulate_and_record(design, settings, table, out, plain, *, log_fn):
             log_fn("simulation skipped: the network is not certified")
             return {"skipped": "the network is not certified; nothing to simulate"}, None
         t0 = time.perf_counter()
-        if network.n_classes == 1:
-            result, draw = _simulate_one_class(design, settings, out, rec)
-        else:
-            result, draw = _simulate_classes(design, settings, out)
+        result, draw = _simulate(design, settings, out, rec)
         result["wall_s"] = time.perf_counter() - t0
     for name, sm in result.get("scenarios", {}).items():
         log_fn(
@@ -239,8 +236,11 @@ def _simulate_and_record(design, settings, table, out, plain, *, log_fn):
     return result, draw
 
 
-def _simulate_one_class(design: NetworkDesign, settings: RunSettings, out, rec):
-    """The fused kernel's scenarios; the figures are drawn from the streamed chunks."""
+def _simulate(design: NetworkDesign, settings: RunSettings, out, rec):
+    """The fused kernel's scenarios (one block per class); figures from the streamed chunks.
+
+    Returns the ``metrics["sim"]`` entry and the figure stage (None without figures).
+    """
     from ddism_lab.figures import ChunkCollector, make_figures
     from ddism_lab.simulate import SimSettings, simulate_from_config
 
@@ -248,9 +248,15 @@ def _simulate_one_class(design: NetworkDesign, settings: RunSettings, out, rec):
     collector = ChunkCollector() if (out is not None and sim.figures) else None
     sinks = [rec] if collector is None else [rec, collector]
     network, cert = design.network, design.certificate
-    result = simulate_from_config(
-        network, design.block, cert, settings.sim, seed=settings.seed, callbacks=sinks
-    )
+    regions = [(c.settings or settings).design.ism.region for c in network.classes]
+    screened = [r for r in regions if r > 0]  # 0: no screen, nothing to warn about
+    if network.n_classes == 1:
+        result = simulate_from_config(
+            network, design.block, cert, settings.sim, seed=settings.seed, callbacks=sinks,
+            ism_region=min(screened, default=0.0),
+        )  # fmt: skip
+    else:
+        result = _class_scenarios(design, sim, settings.seed, sinks, min(screened, default=0.0))
     if collector is None:
         return result, None
 
@@ -267,30 +273,47 @@ def _simulate_one_class(design: NetworkDesign, settings: RunSettings, out, rec):
     return result, draw
 
 
-def _simulate_classes(design: NetworkDesign, settings: RunSettings, out):
-    """The ``sim.scenarios`` of a network of several classes (numpy reference integrator)."""
-    from ddism_lab.figures import class_figures
-    from ddism_lab.simulate import SimSettings
-    from ddism_lab.simulate_classes import simulate_classes
+def _class_scenarios(design: NetworkDesign, sim, seed: int, sinks, ism_region: float) -> dict:
+    """The scenarios of a network of several classes, one after the other, on the kernel.
 
-    sim = SimSettings.from_config(settings.sim)
+    The same :func:`ddism_lab.simulate.simulate` calls as ``simulate_from_config`` makes
+    (which does not take a network of classes yet: its settings check reads one plant's
+    ``gamma_bound``); the chunks stream to ``sinks`` while each scenario runs.
+    """
+    from ddism_lab.simulate import simulate
+
+    cert = design.certificate
+    kappa = float(cert.kappa) if cert.certified else None
     scenarios = {}
     for sc in sim.scenarios:
-        scenarios[sc.name] = simulate_classes(
-            design,
+        res = simulate(
+            design.network,
+            design.blocks,
+            scenario=sc.name,
             controller=sc.controller,
-            x0=float(max(abs(sc.x0_box[0]), abs(sc.x0_box[1]))),
-            horizon=float(sc.horizon),
-            dt=float(sim.dt),
-            seed=settings.seed,
-            converge_tol=float(sim.converge_tol),
-            clf_floor_factor=float(sim.clf_floor_factor),
+            x0=sc.x0_box,
+            horizon=sc.horizon,
+            dt=sim.dt,
+            control_period=sim.control_period,
+            integrator=sim.integrator,
+            engine=sim.engine,
+            perturbation=sc.perturbation,
+            boundary_layer=sim.boundary_layer,
+            representatives=sim.representatives,
+            decimate=sim.decimate,
+            block_steps=sim.block_steps,
+            seed=seed,
+            draw=sc.draw,
+            kappa=kappa,
+            clf_floor_factor=sim.clf_floor_factor,
+            converge_tol=sim.converge_tol,
+            divergence_threshold=sim.divergence_threshold,
+            threads=sim.threads,
+            ism_region=ism_region,
+            callbacks=sinks,
         )
-    result = {"enabled": True, "settings": sim.to_dict(), "scenarios": scenarios, "figures": []}
-    if out is None or not sim.figures:
-        return result, None
-    names = [c.name for c in design.network.classes]
-    return result, lambda: class_figures(scenarios, names, out, tuple(sim.figure_formats))
+        scenarios[sc.name] = res.metrics
+    return {"enabled": True, "settings": sim.to_dict(), "scenarios": scenarios, "figures": []}
 
 
 def failure_reason(result: RunResult) -> str | None:

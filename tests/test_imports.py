@@ -23,7 +23,6 @@ OWNED = {
     "ddism_lab.artefacts",
     "ddism_lab.pipeline",
     "ddism_lab.figures",
-    "ddism_lab.simulate_classes",
 }
 OWNED_PREFIXES = ("ddism_lab.topology",)
 

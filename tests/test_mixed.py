@@ -16,12 +16,11 @@ from ddism_lab.design.algorithm import DesignSettings, design_dataset
 from ddism_lab.design.ism import ISMSettings
 from ddism_lab.design.iss import ISSSettings, ISSSettingsError
 from ddism_lab.dictionary import Dictionary
-from ddism_lab.figures import class_figures
 from ddism_lab.network_config import network_from_config
 from ddism_lab.network_design import design_classes
 from ddism_lab.pipeline import run
 from ddism_lab.plant import Plant, PlantSpec
-from ddism_lab.simulate_classes import simulate_classes
+from ddism_lab.simulate import simulate
 from ddism_lab.util import to_plain
 
 
@@ -61,19 +60,26 @@ def test_mixed_ring_is_certified_with_bounded_gains():
     assert np.all(d.global_scalar("rho") > 0)
 
 
-def test_mixed_ring_ism_converges_and_iss_only_keeps_fluctuating(tmp_path):
+def test_mixed_ring_ism_converges_and_iss_only_keeps_fluctuating():
+    """The fused kernel simulates the network of classes (one block per class)."""
     d = _designed()
-    ism = simulate_classes(d, controller="ism", x0=1.0, horizon=2.5)
-    assert ism["band_ok"], (ism["max_abs_sigma_after_first_step"], ism["sigma_band"])
-    assert ism["sigma_band"] == pytest.approx(1e-4 * (20.1 + 20.0), rel=1e-3)
-    assert ism["clf_bound_ok"] and ism["converged"] and ism["final_norm_inf"] < 0.05
-    figs = class_figures({"ism": ism}, ["paper", "two_input3"], tmp_path, ("png",))
-    assert [p.rsplit("/", 1)[-1] for p in figs] == ["classes_ism.png"]
-    iss = simulate_classes(d, controller="iss_only", x0=1.0, horizon=1.5)
-    assert iss["clf_bound_ok"] and not iss["converged"]
-    assert iss["final_norm_inf"] > 10 * ism["final_norm_inf"]
+    kw = {"x0": 1.0, "kappa": d.certificate.kappa}
+    ism = simulate(d.network, d.blocks, scenario="ism", horizon=2.5, **kw)
+    m = ism.metrics
+    assert m["status"] == "ok", ism.message
+    assert m["max_abs_sigma_after_first_step"] <= m["sigma_band"]
+    assert m["sigma_band"] == pytest.approx(1e-4 * (20.1 + 20.0), rel=1e-3)
+    assert m["clf_bound_ok"] and m["converged"] and m["final_norm_inf"] < 0.05
+    iss = simulate(d.network, d.blocks, scenario="iss_only", horizon=1.5, **kw)
+    assert iss.metrics["clf_bound_ok"] and not iss.metrics["converged"]
+    assert iss.metrics["final_norm_inf"] > 10 * m["final_norm_inf"]
     # both classes converge, not only the slower-decaying one
-    assert max(ism["final_norm_inf_per_class"].values()) < 0.05
+    for c in d.network.classes:
+        assert np.abs(ism.x_final[c.members, : c.n_states]).max() < 0.05, c.name
+    # the numpy reference agrees with the kernel to rounding
+    ref = simulate(d.network, d.blocks, scenario="ism", horizon=0.05, engine="numpy", **kw)
+    fast = simulate(d.network, d.blocks, scenario="ism", horizon=0.05, **kw)
+    np.testing.assert_allclose(ref.x_final, fast.x_final, rtol=1e-9, atol=1e-12)
 
 
 def _two_input_data(S=8):
@@ -166,10 +172,10 @@ def test_run_simulates_the_classes_through_the_one_pipeline(tmp_path):
                        "sim.scenarios=[{name: ism, controller: ism, x0_box: 1.0, horizon: 0.2}]"]),
               out_dir=tmp_path)  # fmt: skip
     sc = res.metrics["sim"]["scenarios"]["ism"]
-    assert sc["status"] == "ok" and sc["band_ok"] and sc["clf_bound_ok"]
-    assert set(sc["final_norm_inf_per_class"]) == {"paper", "two_input3"}
+    assert sc["status"] == "ok" and sc["clf_bound_ok"] and sc["N"] == 40
     m = json.loads((tmp_path / "metrics.json").read_text())
-    assert [p.rsplit("/", 1)[-1] for p in m["sim"]["figures"]] == ["classes_ism.png"]
+    figs = sorted(p.rsplit("/", 1)[-1] for p in m["sim"]["figures"])
+    assert figs == ["ism_sliding.png", "ism_states.png", "lyapunov.png"]
     with pytest.raises(AttributeError, match="network.plant is defined for one class"):
         res.network.plant  # noqa: B018 - the property raises
     assert len(res.blocks) == 2 and res.network.class_view(1).n_subsystems == 20
