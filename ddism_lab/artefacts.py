@@ -244,15 +244,35 @@ def _class_metrics(c, b: DesignBlock, reports: list, s: RunSettings) -> dict:
         "failures": _failures([b]),
         "rounds": [r.to_dict() for r in reports],
         "extremes": extremes([b]),
+        "design": _design_summary(b, reports),
     }
 
 
-def _first_failure(design: NetworkDesign) -> str:
-    for k, (c, b) in enumerate(zip(design.network.classes, design.blocks, strict=True)):
+def _design_summary(b: DesignBlock, reports: list) -> dict | None:
+    """The designer's own summary of a class (extremes, failures by round, first cause)."""
+    from ddism_lab.design import algorithm
+
+    summary = getattr(algorithm, "design_summary", None)  # issue 11 (design helper)
+    return summary(b, reports) if summary is not None else None
+
+
+def _first_failure(design: NetworkDesign, classes: list[dict]) -> str:
+    """The first cause of Algorithm 1 (its first round with failures), else the first failure."""
+    several = design.network.n_classes > 1
+    for k, (c, b, cm) in enumerate(
+        zip(design.network.classes, design.blocks, classes, strict=True)
+    ):
+        where = f"class {c.name}, " if several else ""
+        cause = (cm.get("design") or {}).get("first_cause")
+        if cause and not b.ok.all():
+            i = int(c.members[int(cause["subsystem"])])
+            return (
+                f"{where}{cause['status']} (round {cause['round']}, subsystem {i}): "
+                f"{cause['message']}"
+            )
         bad = np.flatnonzero(~b.ok)
         if bad.size:
-            where = f"class {c.name}, subsystem " if design.network.n_classes > 1 else "subsystem "
-            return f"{where}{int(design.global_index(k)[bad[0]])}: {b.messages[bad[0]]}"
+            return f"{where}subsystem {int(design.global_index(k)[bad[0]])}: {b.messages[bad[0]]}"
     return ""
 
 
@@ -285,7 +305,7 @@ def design_metrics(design: NetworkDesign, settings: RunSettings, *, memory: Any 
     if net.n_classes == 1:
         one = classes[0]
         m.update({k: one[k] for k in ("n_states", "n_inputs", "dictionary", "z", "T", "tau")})
-        m.update({k: one[k] for k in ("formulation", "objective", "kappa_i", "mu_i")})
+        m.update({k: one[k] for k in ("formulation", "objective", "kappa_i", "mu_i", "design")})
     cd = cert.to_dict()
     m.update(
         {
@@ -299,7 +319,7 @@ def design_metrics(design: NetworkDesign, settings: RunSettings, *, memory: Any 
             "n_certified": int(ok.sum()),
             "n_failed": int((~ok).sum()),
             "failures": _failures(design.blocks),
-            "first_failure": _first_failure(design),
+            "first_failure": _first_failure(design, classes),
             "rounds": classes[0]["rounds"] if net.n_classes == 1 else None,
             "lost_shards": design.lost_shards,
             "rt_s_per_subsystem": sum(design.stage_s.values()) / N,

@@ -140,9 +140,7 @@ def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
     _write_metrics(out, metrics)  # the simulation's results (figures pending)
     if draw is not None:
         metrics["sim"]["figures"] = draw()
-    from ddism_lab.checks import posterior_checks  # the guarantees checked, not only simulated
-
-    metrics["guarantees"] = posterior_checks(design, settings, plain, out)
+    metrics["guarantees"] = _guarantees(design, settings, plain, out)
     _finish(out, metrics)  # metrics.json with the figures, COMPLETE
     return RunResult(metrics, design, out, lines)
 
@@ -181,6 +179,13 @@ def _write_design(out: Path | None, table: Any, metrics: dict) -> None:
         return
     write_table_atomic(out / "design.parquet", table)
     write_json_atomic(out / "metrics.json", metrics)
+
+
+def _guarantees(design: NetworkDesign, settings: RunSettings, plain: dict, out) -> dict:
+    """The a-posteriori checks of the certificate (the guarantees checked, not only simulated)."""
+    from ddism_lab.checks import posterior_checks
+
+    return posterior_checks(design, settings, plain, out)
 
 
 def _write_metrics(out: Path | None, metrics: dict) -> None:
