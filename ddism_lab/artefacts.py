@@ -335,7 +335,7 @@ def design_metrics(design: NetworkDesign, settings: RunSettings, *, memory: Any 
             "tuning": design.tuning,
             "extremes": extremes(design.blocks),
             "classes": classes,
-            "sim": dict(SIM_PENDING),
+            "sim": dict(SIM_PENDING) if settings.sim.get("enabled", False) else None,
         }
     )
     if memory is not None:
