@@ -179,3 +179,40 @@ def test_run_simulates_the_classes_through_the_one_pipeline(tmp_path):
     with pytest.raises(AttributeError, match="network.plant is defined for one class"):
         res.network.plant  # noqa: B018 - the property raises
     assert len(res.blocks) == 2 and res.network.class_view(1).n_subsystems == 20
+
+
+def test_one_model_two_spellings_of_a_homogeneous_ring():
+    """The paper's ring as one class and as two classes of the same plant: the same D_i."""
+    from ddism_lab.network import Network, SubsystemClass
+    from ddism_lab.plant import paper_plant_spec
+    from ddism_lab.topology import ring
+
+    spec, dic, net = paper_plant_spec(), Dictionary.paper_extended(), ring(6, 0.01)
+    P = np.array([[0.0, 1.0], [1.0, 0.0]])
+    one = Network(spec, dic, net, P)
+    two = Network(
+        interconnection=net,
+        classes=[SubsystemClass("even", spec, dic, [0, 2, 4]),
+                 SubsystemClass("odd", spec, dic, [1, 3, 5])],
+        patterns={(a, b): P for a in (0, 1) for b in (0, 1)},
+    )  # fmt: skip
+    assert one.n_classes == 1 and one.classes[0].members.tolist() == list(range(6))
+    np.testing.assert_allclose(two.D_norm(), one.D_norm(), rtol=1e-15)
+    D1, n1 = one.coupling_for(np.array([1, 3, 5]))
+    D2, n2 = two.coupling_for(np.array([1, 3, 5]))
+    np.testing.assert_array_equal(D1, D2)
+    np.testing.assert_allclose(n1, n2, rtol=1e-15)
+    # a class view: local rows, the whole network's senders, its own (here: no) edges
+    view = two.class_view(1)
+    np.testing.assert_array_equal(view.coupling_for(np.arange(3))[0], D2)
+    assert view.interconnection.n_edges == 0 and view.n_states == 2
+    # the simulator's stacked coupling: D_ij = w_ij P, in class-contiguous order
+    M, off = two.coupling_matrix()
+    order = np.concatenate([c.members for c in two.classes])
+    dense = np.kron(net.to_scipy().toarray(), P)
+    perm = (order[:, None] * 2 + np.arange(2)).ravel()
+    np.testing.assert_array_equal(M.toarray(), dense[np.ix_(perm, perm)])
+    assert off.tolist() == [0, 6, 12]
+    with pytest.raises(ValueError, match="belongs to class 'even' and to 'odd'"):
+        Network(interconnection=net, classes=[SubsystemClass("even", spec, dic, [0, 1, 2, 3]),
+                                              SubsystemClass("odd", spec, dic, [3, 4, 5])])  # fmt: skip
