@@ -258,13 +258,15 @@ def _simulate(design: NetworkDesign, settings: RunSettings, out, rec):
     network, cert = design.network, design.certificate
     regions = [(c.settings or settings).design.ism.region for c in network.classes]
     screened = [r for r in regions if r > 0]  # 0: no screen, nothing to warn about
-    if network.n_classes == 1:
-        result = simulate_from_config(
-            network, design.block, cert, settings.sim, seed=settings.seed, callbacks=sinks,
-            ism_region=min(screened, default=0.0),
-        )  # fmt: skip
-    else:
-        result = _class_scenarios(design, sim, settings.seed, sinks, min(screened, default=0.0))
+    result = simulate_from_config(
+        network,
+        design.block if network.n_classes == 1 else design.blocks,
+        cert,
+        settings.sim,
+        seed=settings.seed,
+        callbacks=sinks,
+        ism_region=min(screened, default=0.0),
+    )
     if collector is None:
         return result, None
 
@@ -279,49 +281,6 @@ def _simulate(design: NetworkDesign, settings: RunSettings, out, rec):
         return [str(p) for p in paths]
 
     return result, draw
-
-
-def _class_scenarios(design: NetworkDesign, sim, seed: int, sinks, ism_region: float) -> dict:
-    """The scenarios of a network of several classes, one after the other, on the kernel.
-
-    The same :func:`ddism_lab.simulate.simulate` calls as ``simulate_from_config`` makes
-    (which does not take a network of classes yet: its settings check reads one plant's
-    ``gamma_bound``); the chunks stream to ``sinks`` while each scenario runs.
-    """
-    from ddism_lab.simulate import simulate
-
-    cert = design.certificate
-    kappa = float(cert.kappa) if cert.certified else None
-    scenarios = {}
-    for sc in sim.scenarios:
-        res = simulate(
-            design.network,
-            design.blocks,
-            scenario=sc.name,
-            controller=sc.controller,
-            x0=sc.x0_box,
-            horizon=sc.horizon,
-            dt=sim.dt,
-            control_period=sim.control_period,
-            integrator=sim.integrator,
-            engine=sim.engine,
-            perturbation=sc.perturbation,
-            boundary_layer=sim.boundary_layer,
-            representatives=sim.representatives,
-            decimate=sim.decimate,
-            block_steps=sim.block_steps,
-            seed=seed,
-            draw=sc.draw,
-            kappa=kappa,
-            clf_floor_factor=sim.clf_floor_factor,
-            converge_tol=sim.converge_tol,
-            divergence_threshold=sim.divergence_threshold,
-            threads=sim.threads,
-            ism_region=ism_region,
-            callbacks=sinks,
-        )
-        scenarios[sc.name] = res.metrics
-    return {"enabled": True, "settings": sim.to_dict(), "scenarios": scenarios, "figures": []}
 
 
 def failure_reason(result: RunResult) -> str | None:
