@@ -140,9 +140,7 @@ def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
     _write_metrics(out, metrics)  # the simulation's results (figures pending)
     if draw is not None:
         metrics["sim"]["figures"] = draw()
-    from ddism_lab.checks import posterior_checks  # the guarantees checked, not only simulated
-
-    metrics["guarantees"] = posterior_checks(design, settings, plain, out)
+    metrics["guarantees"] = _guarantees(design, settings, plain, out)
     _finish(out, metrics)  # metrics.json with the figures, COMPLETE
     return RunResult(metrics, design, out, lines)
 
@@ -181,6 +179,13 @@ def _write_design(out: Path | None, table: Any, metrics: dict) -> None:
         return
     write_table_atomic(out / "design.parquet", table)
     write_json_atomic(out / "metrics.json", metrics)
+
+
+def _guarantees(design: NetworkDesign, settings: RunSettings, plain: dict, out) -> dict:
+    """The a-posteriori checks of the certificate (the guarantees checked, not only simulated)."""
+    from ddism_lab.checks import posterior_checks
+
+    return posterior_checks(design, settings, plain, out)
 
 
 def _write_metrics(out: Path | None, metrics: dict) -> None:
@@ -228,10 +233,7 @@ def _simulate_and_record(design, settings, table, out, plain, *, log_fn):
             log_fn("simulation skipped: the network is not certified")
             return {"skipped": "the network is not certified; nothing to simulate"}, None
         t0 = time.perf_counter()
-        if network.n_classes == 1:
-            result, draw = _simulate_one_class(design, settings, out, rec)
-        else:
-            result, draw = _simulate_classes(design, settings, out)
+        result, draw = _simulate(design, settings, out, rec)
         result["wall_s"] = time.perf_counter() - t0
     for name, sm in result.get("scenarios", {}).items():
         log_fn(
@@ -242,8 +244,11 @@ def _simulate_and_record(design, settings, table, out, plain, *, log_fn):
     return result, draw
 
 
-def _simulate_one_class(design: NetworkDesign, settings: RunSettings, out, rec):
-    """The fused kernel's scenarios; the figures are drawn from the streamed chunks."""
+def _simulate(design: NetworkDesign, settings: RunSettings, out, rec):
+    """The fused kernel's scenarios (one block per class); figures from the streamed chunks.
+
+    Returns the ``metrics["sim"]`` entry and the figure stage (None without figures).
+    """
     from ddism_lab.figures import ChunkCollector, make_figures
     from ddism_lab.simulate import SimSettings, simulate_from_config
 
@@ -251,10 +256,17 @@ def _simulate_one_class(design: NetworkDesign, settings: RunSettings, out, rec):
     collector = ChunkCollector() if (out is not None and sim.figures) else None
     sinks = [rec] if collector is None else [rec, collector]
     network, cert = design.network, design.certificate
+    regions = [(c.settings or settings).design.ism.region for c in network.classes]
+    screened = [r for r in regions if r > 0]  # 0: no screen, nothing to warn about
     result = simulate_from_config(
-        network, design.block, cert, settings.sim, seed=settings.seed, callbacks=sinks,
-        ism_region=settings.design.ism.region,
-    )  # fmt: skip
+        network,
+        design.block if network.n_classes == 1 else design.blocks,
+        cert,
+        settings.sim,
+        seed=settings.seed,
+        callbacks=sinks,
+        ism_region=min(screened, default=0.0),
+    )
     if collector is None:
         return result, None
 
@@ -269,32 +281,6 @@ def _simulate_one_class(design: NetworkDesign, settings: RunSettings, out, rec):
         return [str(p) for p in paths]
 
     return result, draw
-
-
-def _simulate_classes(design: NetworkDesign, settings: RunSettings, out):
-    """The ``sim.scenarios`` of a network of several classes (numpy reference integrator)."""
-    from ddism_lab.figures import class_figures
-    from ddism_lab.simulate import SimSettings
-    from ddism_lab.simulate_classes import simulate_classes
-
-    sim = SimSettings.from_config(settings.sim)
-    scenarios = {}
-    for sc in sim.scenarios:
-        scenarios[sc.name] = simulate_classes(
-            design,
-            controller=sc.controller,
-            x0=float(max(abs(sc.x0_box[0]), abs(sc.x0_box[1]))),
-            horizon=float(sc.horizon),
-            dt=float(sim.dt),
-            seed=settings.seed,
-            converge_tol=float(sim.converge_tol),
-            clf_floor_factor=float(sim.clf_floor_factor),
-        )
-    result = {"enabled": True, "settings": sim.to_dict(), "scenarios": scenarios, "figures": []}
-    if out is None or not sim.figures:
-        return result, None
-    names = [c.name for c in design.network.classes]
-    return result, lambda: class_figures(scenarios, names, out, tuple(sim.figure_formats))
 
 
 def failure_reason(result: RunResult) -> str | None:
