@@ -52,7 +52,8 @@ class VirtualDisplay:
         n = _free_display()
         self.display = f":{n}"
         self.proc = subprocess.Popen(
-            ["Xvfb", self.display, "-screen", "0", f"{self.width}x{self.height}x24",
+            # a margin around the viewer's window to park the pointer in (no hover tooltips)
+            ["Xvfb", self.display, "-screen", "0", f"{self.width + 200}x{self.height + 200}x24",
              "+extension", "Composite", "-nolisten", "tcp"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         )  # fmt: skip
@@ -62,8 +63,8 @@ class VirtualDisplay:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"Xvfb {self.display} exited with {self.proc.returncode}")
             time.sleep(0.1)
-        if shutil.which("xdotool"):  # the pointer in a corner: no hover tooltip on the plots
-            subprocess.run(["xdotool", "mousemove", str(self.width - 1), str(self.height - 1)],
+        if shutil.which("xdotool"):  # the pointer outside the window: no hover tooltip
+            subprocess.run(["xdotool", "mousemove", str(self.width + 100), str(self.height + 100)],
                            env=dict(os.environ, DISPLAY=self.display), check=False,
                            capture_output=True, timeout=10)  # fmt: skip
         return self

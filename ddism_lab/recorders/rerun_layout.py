@@ -210,7 +210,7 @@ def default_blueprint(
             )
         )
         v_contents = [f"+ /{name}/network/log10_V"]
-        v_title = f"{name}: log10 V (network CLF)"
+        v_title = f"{name}: log10 V (network CLF, blue)"
         if sc.has_bound:
             v_contents.append(f"+ /{name}/network/log10_clf_bound")
             v_title += ", CLF bound (red)"
@@ -219,8 +219,7 @@ def default_blueprint(
                 origin=f"/{name}/network",
                 contents=v_contents,
                 name=v_title,
-                # V decays from the top left: the bottom left corner is free
-                plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftBottom, visible=True),
+                plot_legend=hidden,  # the title names the colours
             )
         )
         if sc.has_band:

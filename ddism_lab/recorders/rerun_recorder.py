@@ -432,6 +432,7 @@ class RerunRecorder:
                 lay.max_ratio = float(np.nanmax([lay.max_ratio, top]))
                 lay.band = max(lay.band, max(self._eps(i, net_band) for i in known))
         style = {
+            "log10_V": ("log10 V", (31, 119, 180)),
             "log10_clf_bound": ("log10(V(0) e^(-kappa t) + V_floor)", BOUND_COLOR),
             "clf_bound": ("V(0) e^(-kappa t) + V_floor", BOUND_COLOR),
             "sigma_ratio": ("max|sigma| / band", RATIO_COLOR),
