@@ -265,6 +265,44 @@ def test_scenario_columns_follow_the_configuration(tmp_path):
     assert entry.application_id == "ddism_lab"
 
 
+def test_a_network_with_failed_subsystems_is_drawn_not_a_crash(tmp_path):
+    """NaN design rows (failed subsystems): the summary says so, the plots skip them."""
+    import pyarrow as pa
+
+    N = 6
+    nan = np.nan
+    lst = pa.FixedSizeListArray.from_arrays
+    C = np.tile([0.0, 1.0], N)
+    C[:2] = nan
+    table = pa.table(
+        {
+            "i": np.arange(N),
+            "status": ["certified"] * 5 + ["sdp_infeasible"],
+            "verified": [True] * 5 + [False],
+            "alpha1": [0.27] * 5 + [nan],
+            "rho": [1e-4] * 5 + [nan],
+            "Theta": [20.1] * 5 + [nan],
+            "Xi": [-0.9, -0.8, -0.7, -0.95, -0.5, nan],
+            "C": lst(lst(pa.array(C), 2), 1),
+            "B_hat": lst(lst(pa.array(np.tile([0.0, 1.0], N)), 1), 2),
+        }
+    )
+    cfg = {"sim": {"enabled": False}, "plant": {"gamma_bound": 20.0}}
+    path = tmp_path / "run.rrd"
+    rec = RerunRecorder(run_id="failed", path=path, config=cfg)
+    rec.log_design(table, {"n_subsystems": N, "certified": False, "kappa": nan})
+    rec.close()
+    static = read_rrd(path, static=True)
+    text = static["/design/summary"]["TextDocument:text"][0][0]
+    assert "1 subsystem(s) without a certificate" in text and "not certified" in text
+    assert "Binding subsystems (largest Xi_j): 4 (-0.5), 2 (-0.7)" in text
+    assert "| kappa |  |" in text  # non-finite: blank, not 'nan'
+    hist = static["/design/hist/Xi"]
+    assert sum(hist["BarChart:values"][0][0]["buffer"]) == 5  # the finite ones
+    tabs = views_by_tab(read_blueprint(path))
+    assert "Simulation" not in tabs  # no simulation, no empty columns
+
+
 # ------------------------------------------------------------------ topology drawings
 def _ring(n):
     i = np.arange(n)

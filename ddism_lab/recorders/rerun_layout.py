@@ -484,7 +484,12 @@ def design_summary(
         max_xi = float(np.max(xi[finite])) if finite.any() else float("nan")
         ok = bool(finite.all() and max_xi < 0)
         facts.update(max_Xi=max_xi, binding=binding, margin_ok=ok)
-        verdict = "< 0: the small-gain condition holds" if ok else "NOT < 0: the condition fails"
+        if not finite.all():
+            verdict = "over the certified subsystems only; the network is not certified"
+        elif ok:
+            verdict = "< 0: the small-gain condition holds"
+        else:
+            verdict = "NOT < 0: the small-gain condition fails"
         lines += [
             "",
             "### Small-gain margin (eq. comp con)",

@@ -219,7 +219,7 @@ class RerunRecorder:
         mats = _matrix_columns(table, ("K", "C", "B_hat"))
         mats = {k: v[order] for k, v in mats.items() if len(v) == len(order)}
         if "K" in mats:
-            cols["K_norm"] = np.linalg.norm(mats["K"], 2, axis=(1, 2))
+            cols["K_norm"] = _rows_norm(mats["K"])
         band = self._band_of(cols, mats)
         if band is not None:
             cols["sigma_band"] = band
@@ -535,10 +535,25 @@ class RerunRecorder:
             return None
         from ddism_lab.simulate.bounds import sigma_band_of
 
-        with np.errstate(invalid="ignore"):
-            return sigma_band_of(
-                mats["C"], mats["B_hat"], np.asarray(cols["Theta"], float), self._gamma, self._h
-            )
+        C, B, theta = mats["C"], mats["B_hat"], np.asarray(cols["Theta"], float)
+        ok = _finite_rows(C) & _finite_rows(B) & np.isfinite(theta)  # failed subsystems: NaN
+        eps = np.full(len(theta), np.nan)
+        if ok.any():
+            eps[ok] = sigma_band_of(C[ok], B[ok], theta[ok], self._gamma, self._h)
+        return eps
+
+
+def _finite_rows(a: np.ndarray) -> np.ndarray:
+    return np.isfinite(a.reshape(len(a), -1)).all(axis=1)
+
+
+def _rows_norm(a: np.ndarray) -> np.ndarray:
+    """Spectral norm of every finite matrix row (NaN for a failed subsystem's)."""
+    out = np.full(len(a), np.nan)
+    ok = _finite_rows(a)
+    if ok.any():
+        out[ok] = np.linalg.norm(a[ok], 2, axis=(1, 2))
+    return out
 
 
 def _matrix_columns(table: Any, names: tuple[str, ...]) -> dict[str, np.ndarray]:
