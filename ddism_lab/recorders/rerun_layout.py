@@ -210,7 +210,7 @@ def default_blueprint(
             )
         )
         v_contents = [f"+ /{name}/network/log10_V"]
-        v_title = f"{name}: log10 V (network CLF)"
+        v_title = f"{name}: log10 V (network CLF, blue)"
         if sc.has_bound:
             v_contents.append(f"+ /{name}/network/log10_clf_bound")
             v_title += ", CLF bound (red)"
@@ -219,8 +219,7 @@ def default_blueprint(
                 origin=f"/{name}/network",
                 contents=v_contents,
                 name=v_title,
-                # V decays from the top left: the bottom left corner is free
-                plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftBottom, visible=True),
+                plot_legend=hidden,  # the title names the colours
             )
         )
         if sc.has_band:
@@ -485,7 +484,12 @@ def design_summary(
         max_xi = float(np.max(xi[finite])) if finite.any() else float("nan")
         ok = bool(finite.all() and max_xi < 0)
         facts.update(max_Xi=max_xi, binding=binding, margin_ok=ok)
-        verdict = "< 0: the small-gain condition holds" if ok else "NOT < 0: the condition fails"
+        if not finite.all():
+            verdict = "over the certified subsystems only; the network is not certified"
+        elif ok:
+            verdict = "< 0: the small-gain condition holds"
+        else:
+            verdict = "NOT < 0: the small-gain condition fails"
         lines += [
             "",
             "### Small-gain margin (eq. comp con)",
