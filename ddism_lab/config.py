@@ -487,6 +487,11 @@ def validate_config(cfg: Any) -> RunSettings:
                 data, "savgol_order", "data", integer=True, minimum=1, default=dd["savgol_order"]
             ),
             precision=str(data.get("precision", dd["precision"])),
+            source=str(data.get("source", dd["source"])),
+            path=data.get("path", dd["path"]),
+            x0_tol=_num(data, "x0_tol", "data", minimum=0, default=dd["x0_tol"]),
+            export=bool(data.get("export", dd["export"])),
+            mcap=data.get("mcap", dd["mcap"]),
         )
         for key, known in (("formulation", FORMULATIONS), ("objective", OBJECTIVES)):
             if key in design and design[key] not in known:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -87,6 +88,19 @@ class CollectionSettings:
         times ``x1**2 = 2.5e11`` is the sliding variable's mismatch (README, "Known limits").
         ``auto`` is ``extended`` with ``derivative="exact"`` and no noise on a platform whose
         ``np.longdouble`` is wider than float64, else ``float64``.
+    source : {"plant", "recorded"}
+        ``plant`` collects by simulating the plant group (the default); ``recorded`` reads the
+        trajectories from ``path`` instead (:mod:`ddism_lab.recorded`, README "Your own data").
+    path : str or list of str
+        Recorded data (Parquet, CSV or MCAP files, or a folder of them); later files replace
+        earlier ones per subsystem. Used with ``source="recorded"``.
+    x0_tol : float
+        Tolerance on the shared initial state of the two recorded experiments (Lemma 1):
+        ``|x(t0) - bar x(t0)|_inf <= x0_tol (1 + |x(t0)|_inf)``.
+    export : bool
+        Write the collected data to ``<run>/data.parquet`` in the recorded-data format.
+    mcap : mapping or None
+        How MCAP topics map to subsystems (see :mod:`ddism_lab.recorded.readers`).
     """
 
     T: int = 10
@@ -103,8 +117,19 @@ class CollectionSettings:
     savgol_window: int = 7
     savgol_order: int = 3
     precision: str = "auto"
+    source: str = "plant"
+    path: Any = None
+    x0_tol: float = 1e-6
+    export: Any = False
+    mcap: Any = None
 
     def __post_init__(self) -> None:
+        if self.source not in ("plant", "recorded") or (
+            self.source == "recorded" and not self.path
+        ):
+            raise DataError(
+                f"data.source={self.source!r}: choose plant, or recorded with data.path=<file>"
+            )
         if not isinstance(self.T, int | np.integer) or self.T < 2:
             raise DataError(f"data.T must be an integer >= 2, got {self.T!r}")
         if not (np.isfinite(self.tau) and self.tau > 0):
@@ -377,6 +402,7 @@ def collect_trajectories(
     *,
     seed: int,
     round_: int = 0,
+    record: dict | None = None,
 ) -> Dataset:
     """Collect the two trajectories of every subsystem of a shard (eqs. ``data_ct``, ``PD``).
 
@@ -396,6 +422,9 @@ def collect_trajectories(
         Root seed.
     round_ : int
         Algorithm 1 round (a new round draws new data).
+    record : dict, optional
+        Receives the full records (``X, Xbar, U, W, Wbar`` over all ``T + margins`` samples) for
+        :mod:`ddism_lab.recorded`'s export.
 
     Returns
     -------
@@ -455,6 +484,8 @@ def collect_trajectories(
     if settings.derivative != "exact":
         Xdot = estimate_derivative(Xfull, settings)[:, :, win]
         Xdotbar = estimate_derivative(Xbarfull, settings)[:, :, win]
+    if record is not None:
+        record.update(X=Xfull, Xbar=Xbarfull, U=U, W=W, Wbar=Wbar, lead=lead)
     U, W, Wbar = U[:, :, win], W[:, :, win], Wbar[:, :, win]
     X, Xbar = Xfull[:, :, win], Xbarfull[:, :, win]
     return Dataset(

@@ -61,7 +61,12 @@ def _compiled(plant: dict, dictionary: dict) -> tuple[Plant, Dictionary]:
 def design_shard_task(task: dict) -> DesignBlock:
     """Collect and design one shard (runs in a worker process; plain data in and out)."""
     plant, dictionary = _compiled(task["plant"], task["dictionary"])
+    if task["data"].source == "recorded":  # recorded data instead of collection
+        from ddism_lab.recorded import design_recorded_shard
+
+        return design_recorded_shard(task, plant, dictionary)
     t0 = time.perf_counter()
+    record = {} if task["data"].export else None
     ds = collect_trajectories(
         plant,
         task["data"],
@@ -70,7 +75,12 @@ def design_shard_task(task: dict) -> DesignBlock:
         task["D_norm"],
         seed=task["seed"],
         round_=task["round"],
+        record=record,
     )
+    if record is not None:  # data.export: this shard's records, in the recorded-data format
+        from ddism_lab.recorded import export_shard
+
+        export_shard(ds, record, task)
     t_data = time.perf_counter() - t0
     block = design_dataset(
         ds,
@@ -194,7 +204,14 @@ def tune_kappa(network: Network, settings: RunSettings, *, n_samples: int = 8):
     idx = np.unique(np.linspace(0, N - 1, min(n_samples, N)).astype(np.int64))
     D, Dn = network.coupling_for(idx)
     plant = Plant(network.plant)
-    ds = collect_trajectories(plant, settings.data, idx, D, Dn, seed=settings.seed, round_=10**6)
+    if settings.data.source == "recorded":
+        from ddism_lab.recorded import recorded_dataset
+
+        ds = recorded_dataset(settings, network, idx)
+    else:
+        ds = collect_trajectories(
+            plant, settings.data, idx, D, Dn, seed=settings.seed, round_=10**6
+        )
     curve = alpha1_curve(ds, network.dictionary, settings.design.iss, mu=settings.mu)
     rho = network.D_norm() ** 2 / settings.mu
     inflow = network.interconnection.out_sum(rho)
@@ -307,6 +324,10 @@ def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
         _write_config(out / "config.yaml", plain)
         (out / "COMPLETE").unlink(missing_ok=True)
     network = build_network(settings.plant, settings.dictionary, settings.topology)
+    if settings.data.source == "recorded" or settings.data.export:
+        from ddism_lab import recorded
+
+        settings = recorded.prepare(settings, network, out)
     N = network.n_subsystems
     lines: list[str] = []
 
@@ -374,6 +395,10 @@ def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
         "tuning": tuning,
         "sim": None,
     }
+    if settings.data.source == "recorded" or settings.data.export:
+        from ddism_lab import recorded
+
+        recorded.finish(settings, network, block, cert, out, metrics)
     table = design_table(block, cert)
     if out is not None:
         import pyarrow.parquet as pq
