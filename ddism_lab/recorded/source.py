@@ -191,7 +191,9 @@ def open_source(settings, network, out: Path | None) -> RecordedSource:
     keep = key == best[sub]
     df = df.loc[keep].copy()
     df["_exp"] = (df["experiment"] == EXPERIMENTS[1]).astype(np.int8)
-    df = df.sort_values(["subsystem", "_exp"], kind="stable").reset_index(drop=True)
+    df = df.sort_values(["subsystem", "_exp"], kind="stable")
+    in_order = bool(keep.all() and np.array_equal(df.index.to_numpy(), np.arange(len(df))))
+    df = df.reset_index(drop=True)
     has_dx = all(c in df.columns for c in dx_cols(n))
     if data.derivative == "exact" and not has_dx:
         raise RecordedDataError(
@@ -226,6 +228,22 @@ def open_source(settings, network, out: Path | None) -> RecordedSource:
         if all(c in df.columns for c in lo_cols(n)):
             cols += lo_cols(n)
     canon = df[cols]
+    log.info(
+        "recorded data: %d rows of %d/%d subsystems from %s",
+        len(canon),
+        int(present.sum()),
+        N,
+        ", ".join(files),
+    )
+    single = len(files) == 1 and Path(files[0]).suffix.lower() in (".parquet", ".pq")
+    if single and in_order and not derived:  # already canonical: the workers read it directly
+        schema = pq.read_schema(files[0])
+        want = {c: pa.float64() for c in cols}
+        want.update(subsystem=pa.int64(), experiment=pa.string(), round=pa.int64())
+        if all(c in schema.names and schema.field(c).type == tp for c, tp in want.items()):
+            return RecordedSource(
+                Path(files[0]).resolve(), tuple(files), len(canon), present, q, has_dx, False
+            )
     table = pa.Table.from_pandas(canon, preserve_index=False)
     meta = {
         "format": FORMAT_VERSION,
@@ -246,11 +264,4 @@ def open_source(settings, network, out: Path | None) -> RecordedSource:
     tmp = path.with_suffix(".tmp")
     pq.write_table(table, tmp, row_group_size=256 * rows_per_sub)
     tmp.replace(path)
-    log.info(
-        "recorded data: %d rows of %d/%d subsystems from %s",
-        len(canon),
-        int(present.sum()),
-        N,
-        ", ".join(files),
-    )
     return RecordedSource(path, tuple(files), len(canon), present, q, has_dx, derived)
