@@ -344,7 +344,7 @@ def test_example_data_set_designs_with_the_robust_variant():
     assert path.exists(), "run experiments/make_recorded_example.py"
     from ddism_lab.pipeline import run
 
-    res = run(compose(["experiment=recorded_ring", "parallel.progress=false"]))
+    res = run(compose(["experiment=recorded_ring", "parallel.progress=false", "parallel.n_jobs=1"]))
     m = res.metrics
     assert m["recorded"]["measured_derivatives"] is False
     assert m["N"] == 50 and m["certified"], m["composition_message"]
