@@ -90,10 +90,16 @@ def test_export_has_the_documented_columns(exported):
 
 def test_round_trip_is_bit_for_bit(exported, tmp_path):
     a, path = exported
-    b = _run(tmp_path, "data.source=recorded", f"data.path={path}")
+    b = _run(
+        tmp_path, "data.source=recorded", f"data.path={path}", "data.export=true",
+        "design.max_rounds=5",
+    )  # fmt: skip
     _same_design(a, b)
+    assert len(b.metrics["rounds"]) == 1  # recorded data: no second collection round
     assert b.metrics["recorded"]["n_requested"] == 0
     assert (tmp_path / "data_request.csv").read_text().startswith("subsystem,status")
+    # a recorded run exports the data it designed from
+    assert pd.read_parquet(tmp_path / "data.parquet").equals(pd.read_parquet(path))
 
 
 def test_round_trip_with_an_estimator_and_csv(exported_fwd, tmp_path):

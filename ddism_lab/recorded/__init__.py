@@ -47,6 +47,8 @@ __all__ = [
 ]
 
 log = logging.getLogger("ddism_lab")
+#: what :func:`prepare` learnt about the recorded input, by canonical path (for :func:`finish`)
+_SOURCES: dict = {}
 
 
 def prepare(settings, network, out: Path | None):
@@ -60,9 +62,12 @@ def prepare(settings, network, out: Path | None):
     data = settings.data
     changes: dict = {}
     design = settings.design
+    if len(getattr(network, "classes", ())) > 1:  # pragma: no cover - heterogeneous networks
+        raise RecordedDataError(
+            "data.source=recorded and data.export support networks of one subsystem class; "
+            "drop the classes list or record/export per class"
+        )
     if data.source == "recorded":
-        if getattr(network, "classes", None) and len(network.classes) > 1:  # pragma: no cover
-            raise RecordedDataError("data.source=recorded supports one subsystem class")
         src = open_source(settings, network, out)
         changes["path"] = str(src.path)
         if design.max_rounds != 1:
@@ -80,9 +85,6 @@ def prepare(settings, network, out: Path | None):
     if not changes and design is settings.design:
         return settings
     return dataclasses.replace(settings, data=dataclasses.replace(data, **changes), design=design)
-
-
-_SOURCES: dict = {}
 
 
 def finish(settings, network, block, cert, out: Path | None, metrics: dict | None = None) -> dict:

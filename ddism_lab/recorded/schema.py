@@ -22,7 +22,8 @@ column           type      meaning
 ===============  ========  ==============================================================
 
 Both experiments of a subsystem must start from the same state (Lemma 1, tolerance
-``data.x0_tol``). The rows of one experiment are in time order.
+``data.x0_tol``). The rows of one experiment are in time order; when the two experiments
+differ in length the design uses their common length.
 """
 
 from __future__ import annotations
