@@ -106,9 +106,14 @@ def test_round_trip_with_an_estimator_and_csv(exported_fwd, tmp_path):
     a, path, extra = exported_fwd
     b = _run(None, "data.source=recorded", f"data.path={path}", *extra)
     _same_design(a, b)
-    # the same data as CSV (17 significant digits round-trip float64 exactly)
+    # the same data as a hand-made CSV (17 significant digits round-trip float64 exactly):
+    # no round column, empty inputs in the zero-input rows, subsystems in another order,
+    # zero-input rows first, columns in another order
+    df = pd.read_parquet(path).drop(columns=["round"])
+    df["u1"] = df["u1"].where(df["experiment"] == "excited")
+    df = df.sort_values(["experiment", "subsystem"], ascending=[False, False], kind="stable")
     csv = tmp_path / "data.csv"
-    pd.read_parquet(path).to_csv(csv, index=False, float_format="%.17g")
+    df[df.columns[::-1]].to_csv(csv, index=False, float_format="%.17g")
     c = _run(None, "data.source=recorded", f"data.path={csv}", *extra)
     _same_design(a, c)
 
