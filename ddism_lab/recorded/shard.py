@@ -109,9 +109,16 @@ def load_shard(
     def reject(r: int, msg: str, st: Status = Status.DATA_INVALID, T: int = 0) -> None:
         bad[r] = (int(st), f"subsystem {index[r]}: {msg}", T, rnd_i)
 
+    clean = _clean_rows(
+        order, starts, stops, zero, t, Xr, Ur, Wr, DXr, qi, settings, need, lead + tail
+    )
     for r in range(S):
         rows = order[starts[r] : stops[r]]
         rnd_i = int(rnd[rows].max()) if rows.size else 0
+        if r in clean:  # the vectorised checks passed
+            e_rows, z_rows = clean[r]
+            good.setdefault((e_rows.size, rnd_i), []).append((r, e_rows, z_rows))
+            continue
         if rows.size == 0:
             reject(
                 r,
@@ -225,24 +232,26 @@ def load_shard(
     for (K, round_), members in sorted(good.items()):
         rows = np.array([r for r, _, _ in members], np.int64)
         G = rows.size
-        X = np.empty((G, n, K))
-        Xb = np.empty((G, n, K))
-        U = np.empty((G, m, K))
+        E = np.stack([e for _, e, _ in members])  # (G, K) row numbers of the table
+        Z = np.stack([zr for _, _, zr in members])
+        X = np.ascontiguousarray(Xr[E].transpose(0, 2, 1))
+        Xb = np.ascontiguousarray(Xr[Z].transpose(0, 2, 1))
+        U = np.ascontiguousarray(Ur[E].transpose(0, 2, 1))
         W = np.zeros((G, p, K))
         Wb = np.zeros((G, p, K))
-        for g, (r, e, zr) in enumerate(members):
-            X[g], Xb[g], U[g] = Xr[e].T, Xr[zr].T, Ur[e].T
-            W[g, : qi[r]], Wb[g, : qi[r]] = Wr[e, : qi[r]].T, Wr[zr, : qi[r]].T
+        qq = min(p, Wr.shape[1])
+        if qq:
+            own = (np.arange(qq)[None, :] < qi[rows][:, None])[:, :, None]  # (G, qq, 1)
+            W[:, :qq] = np.where(own, Wr[E][:, :, :qq].transpose(0, 2, 1), 0.0)
+            Wb[:, :qq] = np.where(own, Wr[Z][:, :, :qq].transpose(0, 2, 1), 0.0)
         win = slice(lead, lead + K - lead - tail)
         if exact:
             dt = np.longdouble if LOr is not None else np.float64
-            Xd = np.empty((G, n, K), dt)
-            Xdb = np.empty((G, n, K), dt)
-            for g, (_r, e, zr) in enumerate(members):
-                Xd[g], Xdb[g] = DXr[e].T, DXr[zr].T
-                if LOr is not None:
-                    Xd[g] += LOr[e].T.astype(dt)
-                    Xdb[g] += LOr[zr].T.astype(dt)
+            Xd = np.ascontiguousarray(DXr[E].transpose(0, 2, 1)).astype(dt)
+            Xdb = np.ascontiguousarray(DXr[Z].transpose(0, 2, 1)).astype(dt)
+            if LOr is not None:
+                Xd += LOr[E].transpose(0, 2, 1).astype(dt)
+                Xdb += LOr[Z].transpose(0, 2, 1).astype(dt)
             Xd, Xdb = Xd[:, :, win], Xdb[:, :, win]
         else:
             Xd = estimate_derivative(X, settings)[:, :, win]
@@ -262,6 +271,57 @@ def load_shard(
         )
         groups.append((rows, round_, ds))
     return ShardData(groups, bad)
+
+
+def _clean_rows(order, starts, stops, zero, t, Xr, Ur, Wr, DXr, qi, settings, need, margins):
+    """Subsystems whose rows pass every check, vectorised: ``{shard row: (e_rows, z_rows)}``.
+
+    Only the common case is handled here (excited rows before zero-input rows, equal lengths);
+    every other subsystem goes through the per-subsystem checks, which name the problem.
+    """
+    out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    S = starts.size
+    count = stops - starts
+    if not count.any():
+        return out
+    zs = zero[order]
+    r_of = np.repeat(np.arange(S), count)
+    nz = np.bincount(r_of, weights=zs, minlength=S).astype(np.int64)
+    ne = count - nz
+    # excited first: the zero-input rows of a block are its last nz rows
+    pos = np.arange(order.size) - np.repeat(starts, count)
+    first_ok = np.ones(S, bool)
+    np.logical_and.at(first_ok, r_of, zs == (pos >= ne[r_of]))
+    cand = np.flatnonzero(first_ok & (ne == nz) & (ne > 0))
+    exact = settings.derivative == "exact"
+    tau = settings.tau
+    for K in np.unique(ne[cand]):
+        rs = cand[ne[cand] == K]
+        ar = np.arange(K)
+        E = order[starts[rs][:, None] + ar]
+        Z = order[starts[rs][:, None] + K + ar]
+        ok = np.full(rs.size, K - margins >= need)
+        for I in (E, Z):
+            tt = t[I]
+            d = np.diff(tt, axis=1)
+            ok &= np.isfinite(tt).all(1) & (d > 0).all(1)
+            if not exact:
+                ok &= (np.abs(d - tau) <= SPACING_RTOL * tau).all(1)
+            ok &= np.isfinite(Xr[I]).all((1, 2)) & np.isfinite(Ur[I]).all((1, 2))
+            if DXr is not None:
+                ok &= np.isfinite(DXr[I]).all((1, 2))
+            if Wr.shape[1]:
+                own = np.arange(Wr.shape[1])[None, None, :] < qi[rs][:, None, None]
+                w = Wr[I]
+                ok &= (np.isfinite(w) | ~own).all((1, 2))
+                ok &= ~((np.isfinite(w) & (w != 0)) & ~own).any((1, 2))
+        ok &= qi[rs] <= Wr.shape[1]
+        ok &= (Ur[Z] == 0).all((1, 2))
+        x0, xb0 = Xr[E[:, 0]], Xr[Z[:, 0]]
+        ok &= np.abs(x0 - xb0).max(1) <= settings.x0_tol * (1.0 + np.abs(x0).max(1))
+        for j in np.flatnonzero(ok):
+            out[int(rs[j])] = (E[j], Z[j])
+    return out
 
 
 def design_recorded_shard(task: dict, plant, dictionary):
