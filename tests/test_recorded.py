@@ -361,3 +361,15 @@ def test_example_data_set_designs_with_the_robust_variant():
     assert m["N"] == 50 and m["certified"], m["composition_message"]
     # the noise-aware gain: Theta_i carries the predicted mismatch over the ISM box
     assert (res.block.scalars["Theta"][res.block.ok] > 2.0 * 1.005).all()
+
+
+def test_without_w_columns_w_follows_from_the_rows_of_the_senders(exported, tmp_path):
+    """The plant collector injects w, so deriving it from the senders is inconsistent here:
+    the run must still finish with a status per subsystem (the data equations fail)."""
+    _, path = exported
+    p = tmp_path / "no_w.parquet"
+    pd.read_parquet(path).drop(columns=["w1", "w2"]).to_parquet(p, index=False)
+    b = _run(tmp_path / "run", "data.source=recorded", f"data.path={p}")
+    assert b.metrics["recorded"]["w"] == "derived from the senders' states"
+    assert len(b.block.messages) == N and not b.certificate.certified
+    assert (tmp_path / "run" / "data_request.csv").exists()
