@@ -546,7 +546,8 @@ def validate_config(cfg: Any) -> RunSettings:
         max_rounds=_num(design, "max_rounds", "design", integer=True, minimum=1, default=5),
         T_growth=_num(design, "T_growth", "design", minimum=1.0, default=2.0),
     )
-    _check_rank_condition(data_s.T, n_features, dict(cfg["dictionary"]), design_s)
+    if data_s.source == "plant":  # recorded data: T comes from the file (checked per subsystem)
+        _check_rank_condition(data_s.T, n_features, dict(cfg["dictionary"]), design_s)
     kappa = _num(design, "kappa", "design", positive=True)
     mu = _num(design, "mu", "design", positive=True)
     backend = str(par.get("backend", "loky"))

@@ -124,6 +124,8 @@ def finish(settings, network, block, cert, out: Path | None, metrics: dict | Non
             margins=data.margins,
             T_growth=settings.design.T_growth,
         )
+        Ts, counts = np.unique(block.T[block.T > 0], return_counts=True)
+        info["T"] = {int(T): int(c) for T, c in zip(Ts, counts, strict=True)}
         info["n_requested"] = len(rows)
         if out is not None:
             write_data_request(Path(out) / "data_request.csv", rows)
