@@ -104,7 +104,7 @@ def read_file(path: Path, *, mcap: Mapping | None = None):
         return read_mcap(path, mcap)
     except RecordedDataError:
         raise
-    except (OSError, pa.ArrowException, ValueError, KeyError) as exc:
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is one line naming it
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise RecordedDataError(f"data.path: cannot read {path}: {first}") from None
 
