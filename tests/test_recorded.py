@@ -244,6 +244,10 @@ def test_time_units_and_missing_files(exported_fwd, tmp_path):
         _run(None, "data.source=recorded", f"data.path={tmp_path / 'nope.parquet'}")
     with pytest.raises(CONFIG_ERRORS, match="data.source"):
         _run(None, "data.source=recorded")
+    for name in ("junk.parquet", "junk.mcap", "junk.csv"):
+        (tmp_path / name).write_bytes(b"\x00junk\x01")
+        with pytest.raises(RecordedDataError, match=f"{name}"):
+            _run(None, "data.source=recorded", f"data.path={tmp_path / name}")
 
 
 def _write_mcap(df: pd.DataFrame, path: Path, encoding: str) -> None:
