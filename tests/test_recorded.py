@@ -98,6 +98,10 @@ def test_round_trip_is_bit_for_bit(exported, tmp_path):
     assert len(b.metrics["rounds"]) == 1  # recorded data: no second collection round
     assert b.metrics["recorded"]["n_requested"] == 0
     assert (tmp_path / "data_request.csv").read_text().startswith("subsystem,status")
+    # the same numbers whatever the shards
+    _same_design(
+        a, _run(None, "data.source=recorded", f"data.path={path}", "parallel.shard_size=5")
+    )
     # a recorded run exports the data it designed from
     assert pd.read_parquet(tmp_path / "data.parquet").equals(pd.read_parquet(path))
 
