@@ -58,7 +58,14 @@ def resolve_paths(path: Any) -> list[Path]:
     ``examples/data/...`` works from anywhere). A folder contributes its data files sorted by
     name.
     """
-    items = [path] if isinstance(path, str | Path) else list(path or [])
+    if isinstance(path, str | Path):
+        items = [path]
+    elif isinstance(path, Sequence) and all(isinstance(p, str | Path) for p in path):
+        items = list(path)
+    else:
+        raise RecordedDataError(
+            f"data.path={path!r}: give a file, a folder or a list of them (strings)"
+        )
     if not items:
         raise RecordedDataError("data.source=recorded needs data.path=<file, folder or list>")
     out: list[Path] = []
@@ -111,6 +118,8 @@ def read_file(path: Path, *, mcap: Mapping | None = None):
 
 def parse_mcap_config(cfg: Mapping | None) -> dict:
     """Defaults of the ``data.mcap`` block, checked."""
+    if cfg is not None and not isinstance(cfg, Mapping):
+        raise RecordedDataError(f"data.mcap={cfg!r}: give a mapping (pattern, topics, fields)")
     cfg = dict(cfg or {})
     unknown = set(cfg) - {"pattern", "topics", "fields"}
     if unknown:
