@@ -60,13 +60,18 @@ def prepare(settings, network, out: Path | None):
     their records under ``<out>/data.parts`` (no run folder: a warning, no export).
     """
     data = settings.data
-    changes: dict = {}
-    design = settings.design
-    if len(getattr(network, "classes", ())) > 1:  # pragma: no cover - heterogeneous networks
+    classes = list(getattr(network, "classes", ()))
+    own = [c.settings.data for c in classes if getattr(c, "settings", None) is not None]
+    wanted = [d for d in [data, *own] if d.source == "recorded" or d.export]
+    if not wanted:
+        return settings
+    if len(classes) > 1:
         raise RecordedDataError(
             "data.source=recorded and data.export support networks of one subsystem class; "
             "drop the classes list or record/export per class"
         )
+    changes: dict = {}
+    design = settings.design
     if data.source == "recorded":
         src = open_source(settings, network, out)
         changes["path"] = str(src.path)
@@ -82,17 +87,31 @@ def prepare(settings, network, out: Path | None):
             shutil.rmtree(parts, ignore_errors=True)
             parts.mkdir(parents=True)
             changes["export"] = str(parts)
-    if not changes and design is settings.design:
-        return settings
-    return dataclasses.replace(settings, data=dataclasses.replace(data, **changes), design=design)
+    new = dataclasses.replace(settings, data=dataclasses.replace(data, **changes), design=design)
+    if classes:  # the one class designs with the run's settings
+        classes[0].settings = new
+    return new
 
 
-def finish(settings, network, block, cert, out: Path | None, metrics: dict | None = None) -> dict:
+def finish(settings, design, out: Path | None, metrics: dict | None = None) -> dict | None:
     """After the design: merge the export, write ``data_request.csv`` for recorded data.
 
-    Returns the ``metrics["recorded"]`` entry (also stored into ``metrics`` when given).
+    Parameters
+    ----------
+    settings : RunSettings
+        As returned by :func:`prepare`.
+    design : NetworkDesign
+        The design (one class: ``design.block``, ``design.certificate``, ``design.network``).
+    out : path or None
+    metrics : dict, optional
+        Receives ``metrics["recorded"]``.
+
+    Returns the ``metrics["recorded"]`` entry, or None when neither option is on.
     """
     data = settings.data
+    if data.source != "recorded" and not data.export:
+        return None
+    network, block, cert = design.network, design.block, design.certificate
     info: dict = {"source": data.source}
     if out is not None and data.export:
         target = Path(out) / "data.parquet"

@@ -18,7 +18,6 @@ killed. Unknown kinds and unknown or invalid options raise
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import pickle
@@ -75,6 +74,7 @@ MCAP_OPTIONS: dict[str, Any] = {
     "chunk_size": 1 << 20,  # uncompressed bytes per MCAP chunk (at most)
     "chunk_seconds": 1.0,  # and at most one simulated second per chunk (crash loss bound)
     "encoding": "json",  # json (JSON schema) | cdr (ros2msg float64 fields; ~5x cheaper)
+    "writer": "foxglove",  # foxglove (foxglove-sdk, Rust) | mcap (the pure-Python mcap Writer)
     "compression": "zstd",  # zstd | lz4 | none
     "compression_level": 1,  # zstd level (1: fastest of the good ratios for JSON)
     "threaded": True,  # encode + compress + write in a background thread
@@ -255,6 +255,7 @@ def _build(spec: dict, out: Path, run_id: str, config: Any, version: str) -> lis
                     chunk_size=int(mc_opts["chunk_size"]),
                     chunk_seconds=float(mc_opts["chunk_seconds"]),
                     encoding=str(mc_opts["encoding"]),
+                    writer=str(mc_opts["writer"]),
                     compression=str(mc_opts["compression"]),
                     compression_level=int(mc_opts["compression_level"]),
                     threaded=bool(mc_opts["threaded"]),
@@ -634,8 +635,10 @@ def json_default(o: Any) -> Any:
 
 
 def config_json(config: Any) -> str:
-    """The composed config as a JSON string (``{}`` when absent)."""
-    return json.dumps(_plain(config) or {}, default=json_default, sort_keys=True)
+    """The composed config as strict JSON (non-finite numbers as ``null``; ``{}`` when absent)."""
+    from ddism_lab.recorders.mcap_encoding import strict_json
+
+    return strict_json(_plain(config) or {}, sort_keys=True)
 
 
 @dataclass
