@@ -381,3 +381,11 @@ def test_without_w_columns_w_follows_from_the_rows_of_the_senders(exported, tmp_
     assert b.metrics["recorded"]["w"] == "derived from the senders' states"
     assert len(b.block.messages) == N and not b.certificate.certified
     assert (tmp_path / "run" / "data_request.csv").exists()
+
+
+def test_networks_of_several_classes_are_refused_in_one_line():
+    from ddism_lab.pipeline import run
+
+    cfg = compose(["experiment=mixed_ring", "sim.enabled=false", "data.export=true"])
+    with pytest.raises(RecordedDataError, match="one subsystem class"):
+        run(cfg)
