@@ -142,6 +142,9 @@ def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
     _write_metrics(out, metrics)  # the simulation's results (figures pending)
     if draw is not None:
         metrics["sim"]["figures"] = draw()
+    from ddism_lab.checks import posterior_checks  # the guarantees checked, not only simulated
+
+    metrics["guarantees"] = posterior_checks(design, settings, plain, out)
     _finish(out, metrics)  # metrics.json with the figures, COMPLETE
     return RunResult(metrics, design, out, lines)
 
@@ -251,8 +254,9 @@ def _simulate_one_class(design: NetworkDesign, settings: RunSettings, out, rec):
     sinks = [rec] if collector is None else [rec, collector]
     network, cert = design.network, design.certificate
     result = simulate_from_config(
-        network, design.block, cert, settings.sim, seed=settings.seed, callbacks=sinks
-    )
+        network, design.block, cert, settings.sim, seed=settings.seed, callbacks=sinks,
+        ism_region=settings.design.ism.region,
+    )  # fmt: skip
     if collector is None:
         return result, None
 
