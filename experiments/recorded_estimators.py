@@ -5,7 +5,8 @@ zero-order hold of white noise; ``prbs20``: a level held 20 samples) and each no
 paper's ring (N = 50, T = 40, tau = 10 ms, x(0) in [-1, 1], |u| <= 100) is collected by the
 plant simulator with measured (noisy) derivatives, exported (``data.export=true``) and designed
 again from the file with ``data.source=recorded`` and each estimator: ``exact`` (the measured
-``dx`` columns) and ``forward`` / ``central`` / ``savgol`` (from the noisy states only), plain
+``dx`` columns) and ``forward`` / ``central`` / ``savgol`` / ``tv`` (from the noisy states only;
+``tv`` with the known noise level, ``data.tv_noise``), plain
 and robust (``design.robust=true ism.b_estimator=joint``). Tolerances are relaxed to what the
 estimators can meet (``design.residual_tol=0.1 design.eq_tol=1e-2 design.b_tol=1``), one
 Algorithm-1 round (recorded data cannot be collected again).
@@ -65,9 +66,11 @@ def main() -> int:
             gen += ["design.residual_tol=1", "design.eq_tol=1", "design.b_tol=1"]
             run(compose(gen), out_dir=out)
             for est, var in itertools.product(
-                ("exact", "forward", "central", "savgol"), ("plain", "robust")
+                ("exact", "forward", "central", "savgol", "tv"), ("plain", "robust")
             ):
                 extra = ["design.robust=true", "ism.b_estimator=joint"] if var == "robust" else []
+                if est == "tv":  # the discrepancy principle with the known noise level
+                    extra.append(f"data.tv_noise={noise}")
                 t0 = time.perf_counter()
                 r = run(
                     compose(
