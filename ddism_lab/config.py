@@ -496,6 +496,11 @@ def validate_config(cfg: Any) -> RunSettings:
             precision=str(data.get("precision", dd["precision"])),
             tv_weight=data.get("tv_weight", dd["tv_weight"]),
             tv_noise=data.get("tv_noise", dd["tv_noise"]),
+            source=str(data.get("source", dd["source"])),
+            path=data.get("path", dd["path"]),
+            x0_tol=_num(data, "x0_tol", "data", minimum=0, default=dd["x0_tol"]),
+            export=bool(data.get("export", dd["export"])),
+            mcap=data.get("mcap", dd["mcap"]),
         )
         for key, known in (("formulation", FORMULATIONS), ("objective", OBJECTIVES)):
             if key in design and design[key] not in known:
@@ -550,7 +555,8 @@ def validate_config(cfg: Any) -> RunSettings:
         max_rounds=_num(design, "max_rounds", "design", integer=True, minimum=1, default=5),
         T_growth=_num(design, "T_growth", "design", minimum=1.0, default=2.0),
     )
-    _check_rank_condition(data_s.T, n_features, dict(cfg["dictionary"]), design_s)
+    if data_s.source == "plant":  # recorded data: T comes from the file (checked per subsystem)
+        _check_rank_condition(data_s.T, n_features, dict(cfg["dictionary"]), design_s)
     kappa = _num(design, "kappa", "design", positive=True)
     mu = _num(design, "mu", "design", positive=True)
     backend = str(par.get("backend", "loky"))

@@ -125,7 +125,12 @@ def _compiled(plant: dict, dictionary: dict) -> tuple[Plant, Dictionary]:
 def design_shard_task(task: dict) -> DesignBlock:
     """Collect and design one shard (runs in a worker process; plain data in and out)."""
     plant, dictionary = _compiled(task["plant"], task["dictionary"])
+    if task["data"].source == "recorded":  # recorded data instead of collection
+        from ddism_lab.recorded import design_recorded_shard
+
+        return design_recorded_shard(task, plant, dictionary)
     t0 = time.perf_counter()
+    record = {} if task["data"].export else None
     ds = collect_trajectories(
         plant,
         task["data"],
@@ -134,7 +139,12 @@ def design_shard_task(task: dict) -> DesignBlock:
         task["D_norm"],
         seed=task["seed"],
         round_=task["round"],
+        record=record,
     )
+    if record is not None:  # data.export: this shard's records, in the recorded-data format
+        from ddism_lab.recorded import export_shard
+
+        export_shard(ds, record, task)
     t_data = time.perf_counter() - t0
     block = design_dataset(
         ds,
@@ -322,7 +332,14 @@ def tune_kappa(network: Network, settings: RunSettings, *, n_samples: int = 8):
     idx = np.unique(np.linspace(0, N - 1, min(n_samples, N)).astype(np.int64))
     D, Dn = network.coupling_for(idx)
     plant = Plant(network.plant)
-    ds = collect_trajectories(plant, settings.data, idx, D, Dn, seed=settings.seed, round_=10**6)
+    if settings.data.source == "recorded":
+        from ddism_lab.recorded import recorded_dataset
+
+        ds = recorded_dataset(settings, network, idx)
+    else:
+        ds = collect_trajectories(
+            plant, settings.data, idx, D, Dn, seed=settings.seed, round_=10**6
+        )
     curve = alpha1_curve(ds, network.dictionary, settings.design.iss, mu=settings.mu)
     rho = network.D_norm() ** 2 / settings.mu
     inflow = network.interconnection.out_sum(rho)

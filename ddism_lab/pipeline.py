@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ddism_lab import __version__
+from ddism_lab import __version__, recorded
 from ddism_lab.artefacts import (
     design_metrics,
     design_table,
@@ -125,6 +125,7 @@ def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
     out = Path(out_dir) if out_dir is not None else _output_dir()
     settings = root_settings(plain)
     network = network_from_config(plain, settings)
+    settings = recorded.prepare(settings, network, out)  # data.source=recorded, data.export
     lines: list[str] = []
 
     def log_fn(msg: str) -> None:
@@ -134,6 +135,7 @@ def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
     _start(out, plain)
     design, memory = _design(network, settings, plain, log_fn)
     metrics = design_metrics(design, settings, memory=memory)
+    recorded.finish(settings, design, out, metrics)  # data.parquet, data_request.csv
     table = network_table(design)
     _write_design(out, table, metrics)  # design.parquet, metrics.json (simulation pending)
     metrics["sim"], draw = _simulate_and_record(design, settings, table, out, plain, log_fn=log_fn)
