@@ -143,3 +143,18 @@ def test_each_series_is_independent_of_its_batch():
     assert np.array_equal(both, alone, equal_nan=True)
     w = tv_derivative(Y, TAU, weight=1e-3)
     assert np.array_equal(w[2:3], tv_derivative(Y[2:3], TAU, weight=1e-3), equal_nan=True)
+
+
+def test_pipeline_with_tv_derivatives():
+    """Through a run: tv with a zero noise level is exactly forward differences; with the noise
+    level estimated the run completes and every subsystem has a status."""
+    from ddism_lab.config import compose
+    from ddism_lab.pipeline import run
+
+    base = ["experiment=smoke", "sim.enabled=false", "design.residual_tol=1.0", "ism.region=0"]
+    fw = run(compose([*base, "data.derivative=forward"]))
+    tv0 = run(compose([*base, "data.derivative=tv", "data.tv_noise=0"]))
+    np.testing.assert_array_equal(fw.block.K, tv0.block.K)
+    np.testing.assert_array_equal(fw.block.status, tv0.block.status)
+    est = run(compose([*base, "data.derivative=tv", "data.noise_std=1e-4"]))
+    assert len(est.block.status) == 8 and est.metrics["N"] == 8
