@@ -49,8 +49,12 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # the designer's dictionary (no plant, no data module)
+    from ddism_lab.dictionary import Dictionary
 
 __all__ = ["CLFCheck", "sample_box_states", "local_rates", "check_network_clf"]
 
@@ -220,7 +224,7 @@ def check_network_clf(
     kappa_i: np.ndarray,
     Xi: np.ndarray,
     ok: np.ndarray,
-    dictionary,
+    dictionary: Dictionary,
     *,
     kappa: float,
     box: float,
