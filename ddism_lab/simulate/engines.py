@@ -219,6 +219,11 @@ class _NumpyEngine:
 
     # ---------------------------------------------------------------- one block
     def advance(self, st: State, rec: Records, window: Window) -> int:
+        # a diverging state overflows: the loop reports it (status "diverged"), not numpy
+        with np.errstate(over="ignore", invalid="ignore"):
+            return self._advance(st, rec, window)
+
+    def _advance(self, st: State, rec: Records, window: Window) -> int:
         ctx, p = self.ctx, self.schedule
         step0, n_steps, recf = window
         ce, dec, ism, pk, hold = p.control_every, p.decimate, p.ism, p.perturbation, p.hold
