@@ -147,7 +147,6 @@ def written(request, tmp_path_factory):
 
 _ROS2_FIELD = re.compile(r"^(?!.*__)(?!.*_$)[a-z][a-z0-9_]*$")  # ROS 2 interface rules
 _VALIDATORS: dict[bytes, object] = {}
-_ROS2 = {}
 
 
 def _validate_json(schema_data: bytes, doc: dict) -> None:
@@ -172,11 +171,10 @@ def _validate_json(schema_data: bytes, doc: dict) -> None:
     v.validate({k: val for k, val in doc.items() if val is not None})
 
 
-def _decode(schema, channel, data: bytes) -> dict:
+def _decode(schema, channel, data: bytes, factory) -> dict:
     """Decode with the file's own schema: JSON (validated against it), or CDR through
-    ``mcap-ros2-support`` (which enforces the ROS 2 field-name rules)."""
-    from mcap_ros2.decoder import DecoderFactory
-
+    ``mcap-ros2-support``'s ``factory`` (one per file: it caches by schema id), which enforces
+    the ROS 2 field-name rules."""
     if channel.message_encoding == "json":
         assert schema.encoding == "jsonschema"
         doc = json.loads(data)
@@ -185,7 +183,6 @@ def _decode(schema, channel, data: bytes) -> dict:
     assert channel.message_encoding == "cdr" and schema.encoding == "ros2msg"
     lines = schema.data.decode().splitlines()
     assert all(_ROS2_FIELD.match(line.split()[1]) for line in lines), lines
-    factory = _ROS2.setdefault("factory", DecoderFactory())
     msg = factory.decoder_for("cdr", schema)(data)
     names = json.loads(channel.metadata["ddism_lab.fields"])  # the recorder's own names
     return dict(zip(names, (getattr(msg, k) for k in msg.__slots__), strict=True))
@@ -193,11 +190,13 @@ def _decode(schema, channel, data: bytes) -> dict:
 
 def _mcap_by_topic(path: Path) -> dict[str, list[dict]]:
     from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
 
+    factory = DecoderFactory()
     out: dict[str, list[dict]] = {}
     with open(path, "rb") as f:
         for schema, channel, msg in make_reader(f, validate_crcs=True).iter_messages():
-            d = _decode(schema, channel, msg.data)
+            d = _decode(schema, channel, msg.data, factory)
             d["_log_time"] = msg.log_time
             d["_publish_time"] = msg.publish_time
             out.setdefault(channel.topic, []).append(d)
