@@ -445,6 +445,7 @@ def end_to_end(args, tmp: Path) -> dict | None:
             "representatives": args.reps,
             "block_steps": args.block_steps,
             "figures": False,
+            "progress": False,
             "n_jobs": 1,
             "scenarios": [{"name": "ism", "controller": "ism"}],
         }
