@@ -17,10 +17,11 @@ per-subsystem cost ``RT (sec)``, and ``held (Mb)`` the bytes kept per subsystem 
     ``COMPLETE`` marker and a readable ``metrics.json`` (the design may still not certify:
     see ``certified`` and ``note``).
 ``failed``
-    the job raised (``FAILED`` marker with the reason, written by ``ddism-lab``) or its
-    ``metrics.json`` cannot be read.
+    the job raised (``FAILED`` marker with the reason, written by ``ddism-lab``) or it has a
+    ``COMPLETE`` marker but its ``metrics.json`` cannot be read.
 ``incomplete``
-    neither marker: the job was killed or is still running.
+    neither marker: the job was killed or is still running (an empty or cut ``metrics.json``
+    then is part of the unfinished run, noted).
 
 Never raises on a bad run folder: what can be read is shown, the rest is left empty.
 
@@ -339,9 +340,12 @@ def load_run(run: str | os.PathLike) -> dict[str, Any]:
     if failed:
         row["status"] = "failed"
         row["note"] = _first_line(run / "FAILED") or "FAILED marker"
-    elif metrics_error:
+    elif metrics_error and complete:
         row["status"] = "failed"
         row["note"] = metrics_error
+    elif metrics_error:  # an empty or cut metrics.json and no marker: killed while writing
+        row["status"] = "incomplete"
+        row["note"] = f"no COMPLETE marker; {metrics_error}"
     elif complete and metrics is not None:
         row["status"] = "complete"
         if not m.get("certified", False):

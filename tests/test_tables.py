@@ -117,6 +117,16 @@ def test_statuses_are_flagged_never_raised(tmp_path):
     assert "incomplete" in to_latex(df)
 
 
+def test_empty_or_cut_files_without_marker_are_incomplete(tmp_path):
+    for name, text in (("empty", ""), ("cut", '{"N": 20')):
+        run = make_run(tmp_path / name, "incomplete")
+        (run / "metrics.json").write_text(text)
+        (run / "design.parquet").write_bytes(b"")
+        row = load_run(run)
+        assert row["status"] == "incomplete", row
+        assert "metrics.json unreadable" in row["note"] and row["T"] == "10"
+
+
 def test_paper_columns_and_values(tmp_path):
     row = load_run(make_run(tmp_path / "r"))
     assert row["Network"] == "paper_ring" and row["Topology"] == "Ring"
