@@ -20,6 +20,7 @@ import dataclasses
 import logging
 import shutil
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -46,12 +47,18 @@ __all__ = [
     "resolve_paths",
 ]
 
+# annotations only; the settings (RunSettings) and the design (NetworkDesign) stay untyped here,
+# since their modules import this one (no import circle, tests/test_imports.py)
+if TYPE_CHECKING:
+    from ddism_lab.data import Dataset
+    from ddism_lab.network import Network
+
 log = logging.getLogger("ddism_lab")
 #: what :func:`prepare` learnt about the recorded input, by canonical path (for :func:`finish`)
 _SOURCES: dict = {}
 
 
-def prepare(settings, network, out: Path | None):
+def prepare(settings: Any, network: Network, out: Path | None) -> Any:
     """Settings for a run with recorded data and/or export (called before the design).
 
     ``data.source=recorded``: the files are read and checked once and canonicalised for the
@@ -93,7 +100,9 @@ def prepare(settings, network, out: Path | None):
     return new
 
 
-def finish(settings, design, out: Path | None, metrics: dict | None = None) -> dict | None:
+def finish(
+    settings: Any, design: Any, out: Path | None, metrics: dict | None = None
+) -> dict | None:
     """After the design: merge the export, write ``data_request.csv`` for recorded data.
 
     Parameters
@@ -160,7 +169,7 @@ def finish(settings, design, out: Path | None, metrics: dict | None = None) -> d
     return info
 
 
-def recorded_dataset(settings, network, index: np.ndarray):
+def recorded_dataset(settings: Any, network: Network, index: np.ndarray) -> Dataset:
     """The largest usable group of recorded data among ``index`` (for ``design.tune_kappa``)."""
     from ddism_lab.plant import Plant
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,12 +29,16 @@ from ddism_lab.recorded.schema import (
 from ddism_lab.recorded.shard import sender_width
 from ddism_lab.recorded.source import METADATA_KEY
 
+if TYPE_CHECKING:
+    from ddism_lab.data import Dataset
+    from ddism_lab.design.algorithm import DesignBlock
+
 __all__ = ["export_shard", "merge_export", "PARTS"]
 
 PARTS = "data.parts"
 
 
-def export_shard(ds, record: dict, task: dict) -> Path:
+def export_shard(ds: Dataset, record: dict, task: dict) -> Path:
     """Write one shard's records (from :func:`~ddism_lab.data.collect_trajectories`)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -89,7 +94,7 @@ def export_shard(ds, record: dict, task: dict) -> Path:
     return path
 
 
-def merge_export(parts: Path, block, out: Path, meta: dict) -> Path:
+def merge_export(parts: Path, block: DesignBlock, out: Path, meta: dict) -> Path:
     """Keep each subsystem's final round from the parts; write ``out``; remove the parts."""
     import pyarrow as pa
     import pyarrow.compute as pc

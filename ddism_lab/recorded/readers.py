@@ -27,11 +27,14 @@ import json
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ddism_lab.recorded.schema import EXPERIMENTS, RecordedDataError
+
+if TYPE_CHECKING:
+    import pyarrow as pa
 
 __all__ = ["resolve_paths", "read_file", "read_mcap", "parse_mcap_config"]
 
@@ -89,7 +92,7 @@ def resolve_paths(path: Any) -> list[Path]:
     return out
 
 
-def read_file(path: Path, *, mcap: Mapping | None = None):
+def read_file(path: Path, *, mcap: Mapping | None = None) -> pa.Table:
     """One file -> a pyarrow Table (columns as in the file; MCAP flattened to the format)."""
     import pyarrow as pa
 
@@ -156,7 +159,7 @@ def _get(msg: Any, name: str) -> Any:
     return getattr(msg, name, None)
 
 
-def read_mcap(path: Path, cfg: Mapping | None):
+def read_mcap(path: Path, cfg: Mapping | None) -> pa.Table:
     """An MCAP file (JSON or ROS 2 CDR messages) -> a pyarrow Table in the format."""
     import pyarrow as pa
     from mcap.reader import make_reader

@@ -12,10 +12,15 @@ from __future__ import annotations
 import csv
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ddism_lab.design.status import HINTS, Status
+
+if TYPE_CHECKING:
+    from ddism_lab.design.algorithm import DesignBlock
+    from ddism_lab.design.compose import NetworkCertificate
 
 __all__ = ["data_request", "write_data_request", "REQUEST_COLUMNS"]
 
@@ -31,7 +36,15 @@ REQUEST_COLUMNS = (
 _GROW = (int(Status.DATA_NOT_RICH), int(Status.PRECISION_LIMITED))
 
 
-def data_request(block, cert, *, z: int, m: int, margins: tuple[int, int], T_growth: float):
+def data_request(
+    block: DesignBlock,
+    cert: NetworkCertificate,
+    *,
+    z: int,
+    m: int,
+    margins: tuple[int, int],
+    T_growth: float,
+) -> list[dict]:
     """Rows of the request: dicts with :data:`REQUEST_COLUMNS`.
 
     ``samples`` is per experiment, the estimator's margins included: a longer record where the

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,6 +25,11 @@ from ddism_lab.recorded.schema import (
     lo_cols,
     state_cols,
 )
+
+if TYPE_CHECKING:
+    from ddism_lab.design.algorithm import DesignBlock
+    from ddism_lab.dictionary import Dictionary
+    from ddism_lab.plant import Plant
 
 __all__ = ["ShardData", "load_shard", "design_recorded_shard", "sender_width"]
 
@@ -324,7 +330,7 @@ def _clean_rows(order, starts, stops, zero, t, Xr, Ur, Wr, DXr, qi, settings, ne
     return out
 
 
-def design_recorded_shard(task: dict, plant, dictionary):
+def design_recorded_shard(task: dict, plant: Plant, dictionary: Dictionary) -> DesignBlock:
     """:func:`ddism_lab.pipeline.design_shard_task` for ``data.source=recorded``.
 
     Loads the shard's recorded rows instead of collecting, designs every usable group with

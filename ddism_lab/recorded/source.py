@@ -16,7 +16,7 @@ import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -33,6 +33,11 @@ from ddism_lab.recorded.schema import (
     state_cols,
     w_cols,
 )
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from ddism_lab.network import Network
 
 __all__ = ["RecordedSource", "read_recorded", "open_source", "derive_w", "METADATA_KEY"]
 
@@ -64,7 +69,9 @@ class RecordedSource:
         }
 
 
-def read_recorded(path: Any, n: int, m: int, *, mcap: Mapping | None = None):
+def read_recorded(
+    path: Any, n: int, m: int, *, mcap: Mapping | None = None
+) -> tuple[pd.DataFrame, list[str]]:
     """Read ``data.path`` (files in order) into one pandas DataFrame in the format.
 
     The columns of every file are checked against ``n`` and ``m``; numbers become float64, a
@@ -105,7 +112,7 @@ def _spacing(t: np.ndarray, key: np.ndarray) -> np.ndarray:
     return np.diff(t)[same]
 
 
-def derive_w(df, network, n: int):
+def derive_w(df: pd.DataFrame, network: Network, n: int) -> tuple[pd.DataFrame, int]:
     """``w_i`` from the senders' own rows (network-wide experiments with shared time stamps).
 
     Returns the DataFrame with ``w1..wq`` columns (``q = n * max in-degree``, or ``n`` for the
@@ -154,7 +161,7 @@ def derive_w(df, network, n: int):
     return df, q
 
 
-def open_source(settings, network, out: Path | None) -> RecordedSource:
+def open_source(settings: Any, network: Network, out: Path | None) -> RecordedSource:
     """Read, check and canonicalise ``data.path`` for the workers.
 
     Parameters
