@@ -2,7 +2,7 @@
 
 For each excitation (``uniform``: a new input level every sample, as a digital controller's
 zero-order hold of white noise; ``prbs20``: a level held 20 samples) and each noise level, the
-paper's ring (N = 50, T = 40, tau = 10 ms, x(0) in [-1, 1], |u| <= 100) is collected by the
+paper's ring (N = 50, T = 40, tau = 10 ms and 2 ms, x(0) in [-1, 1], |u| <= 100) is collected by the
 plant simulator with measured (noisy) derivatives, exported (``data.export=true``) and designed
 again from the file with ``data.source=recorded`` and each estimator: ``exact`` (the measured
 ``dx`` columns) and ``forward`` / ``central`` / ``savgol`` / ``tv`` (from the noisy states only;
@@ -60,9 +60,10 @@ def main() -> int:
     logging.disable(logging.WARNING)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for exc, noise in itertools.product(EXCITATIONS, (0.0, 1e-4, 1e-2)):
-            out = Path(tmp) / f"{exc}_{noise}"
+        for tau, exc, noise in itertools.product((0.01, 0.002), EXCITATIONS, (0.0, 1e-4, 1e-2)):
+            out = Path(tmp) / f"{exc}_{noise}_{tau}"
             gen = [*BASE, *EXCITATIONS[exc], f"data.noise_std={noise}", "data.export=true"]
+            gen.append(f"data.tau={tau}")
             gen += ["design.residual_tol=1", "design.eq_tol=1", "design.b_tol=1"]
             run(compose(gen), out_dir=out)
             for est, var in itertools.product(
@@ -79,6 +80,7 @@ def main() -> int:
                             "data.source=recorded",
                             f"data.path={out / 'data.parquet'}",
                             f"data.derivative={est}",
+                            f"data.tau={tau}",
                             f"data.x0_tol={max(1e-6, 10 * noise)}",
                             *TOLS,
                             *extra,
@@ -90,6 +92,7 @@ def main() -> int:
                 err = np.abs(b.K[ok][:, 0, 2:] - TRUE_K2).max(axis=1) if ok.any() else [np.nan]
                 rows.append(
                     {
+                        "tau": tau,
                         "excitation": exc,
                         "noise_std": noise,
                         "derivative": est,
