@@ -254,14 +254,15 @@ def test_time_units_and_missing_files(exported_fwd, tmp_path):
             _run(None, "data.source=recorded", f"data.path={tmp_path / name}")
 
 
-def _write_mcap(df: pd.DataFrame, path: Path, encoding: str) -> None:
+def _write_mcap(df: pd.DataFrame, path: Path, encoding: str, per_experiment: bool = True) -> None:
     msgs = []
     for (i, exp), g in df.groupby(["subsystem", "experiment"], sort=True):
         for _, row in g.iterrows():
             msgs.append(
                 (
-                    f"/lab/node{i}/{exp}",
+                    f"/lab/node{i}/{exp}" if per_experiment else f"/lab/node{i}",
                     {
+                        **({} if per_experiment else {"experiment": exp}),
                         "t": float(row["t"]),
                         "x": [float(row["x1"]), float(row["x2"])],
                         "u": [float(row["u1"])],
@@ -311,6 +312,20 @@ def test_mcap_input_gives_the_same_design(exported_fwd, tmp_path, encoding):
     for k in ("P", "K", "C", "B_hat"):
         assert np.array_equal(getattr(a.block, k)[:4], getattr(b.block, k)[:4]), k
     assert all("no rows" in m for m in b.block.messages[4:])
+
+
+def test_mcap_topic_per_subsystem_with_the_experiment_in_a_field(exported_fwd, tmp_path):
+    from ddism_lab.recorded import read_mcap
+
+    _, path, _ = exported_fwd
+    df = pd.read_parquet(path)
+    df = df[df["subsystem"] < 2]
+    p = tmp_path / "lab.mcap"
+    _write_mcap(df, p, "json", per_experiment=False)
+    tab = read_mcap(p, {"pattern": "/lab/node{i}"}).to_pandas()
+    assert len(tab) == len(df) and set(tab["experiment"]) == {"excited", "zero_input"}
+    cols = ["subsystem", "experiment", "t", "x1", "x2", "u1", "w1", "w2"]
+    assert np.array_equal(tab[cols].to_numpy(), df[cols].to_numpy())
 
 
 def test_mcap_config_block_is_checked(tmp_path):
