@@ -404,3 +404,24 @@ def test_networks_of_several_classes_are_refused_in_one_line():
     cfg = compose(["experiment=mixed_ring", "sim.enabled=false", "data.export=true"])
     with pytest.raises(RecordedDataError, match="one subsystem class"):
         run(cfg)
+
+
+def test_data_request_for_binding_and_not_rich_subsystems():
+    from ddism_lab.design.algorithm import DesignBlock
+    from ddism_lab.design.status import Status
+    from ddism_lab.recorded import data_request
+
+    b = DesignBlock.empty(np.arange(4), 2, 1, 9)
+    b.status[:], b.verified[:], b.T[:] = int(Status.CERTIFIED), True, 10
+
+    class Cert:
+        certified = False
+        Xi = np.array([-1.0, 0.2, -0.5, 0.0])
+
+    rows = data_request(b, Cert, z=9, m=1, margins=(0, 1), T_growth=2.0)
+    assert [r["subsystem"] for r in rows] == [1, 3]  # all verified: the binding ones
+    assert "binds the small-gain test" in rows[0]["reason"] and rows[0]["samples"] == 11
+    b.status[2], b.verified[2] = int(Status.DATA_NOT_RICH), False
+    rows = data_request(b, Cert, z=9, m=1, margins=(0, 1), T_growth=2.0)
+    assert [r["subsystem"] for r in rows] == [2]
+    assert rows[0]["T_design"] == 20 and rows[0]["samples"] == 21 and rows[0]["round"] == 1
