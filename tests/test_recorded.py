@@ -254,14 +254,15 @@ def test_time_units_and_missing_files(exported_fwd, tmp_path):
             _run(None, "data.source=recorded", f"data.path={tmp_path / name}")
 
 
-def _write_mcap(df: pd.DataFrame, path: Path, encoding: str) -> None:
+def _write_mcap(df: pd.DataFrame, path: Path, encoding: str, per_experiment: bool = True) -> None:
     msgs = []
     for (i, exp), g in df.groupby(["subsystem", "experiment"], sort=True):
         for _, row in g.iterrows():
             msgs.append(
                 (
-                    f"/lab/node{i}/{exp}",
+                    f"/lab/node{i}/{exp}" if per_experiment else f"/lab/node{i}",
                     {
+                        **({} if per_experiment else {"experiment": exp}),
                         "t": float(row["t"]),
                         "x": [float(row["x1"]), float(row["x2"])],
                         "u": [float(row["u1"])],
@@ -311,6 +312,20 @@ def test_mcap_input_gives_the_same_design(exported_fwd, tmp_path, encoding):
     for k in ("P", "K", "C", "B_hat"):
         assert np.array_equal(getattr(a.block, k)[:4], getattr(b.block, k)[:4]), k
     assert all("no rows" in m for m in b.block.messages[4:])
+
+
+def test_mcap_topic_per_subsystem_with_the_experiment_in_a_field(exported_fwd, tmp_path):
+    from ddism_lab.recorded import read_mcap
+
+    _, path, _ = exported_fwd
+    df = pd.read_parquet(path)
+    df = df[df["subsystem"] < 2]
+    p = tmp_path / "lab.mcap"
+    _write_mcap(df, p, "json", per_experiment=False)
+    tab = read_mcap(p, {"pattern": "/lab/node{i}"}).to_pandas()
+    assert len(tab) == len(df) and set(tab["experiment"]) == {"excited", "zero_input"}
+    cols = ["subsystem", "experiment", "t", "x1", "x2", "u1", "w1", "w2"]
+    assert np.array_equal(tab[cols].to_numpy(), df[cols].to_numpy())
 
 
 def test_mcap_config_block_is_checked(tmp_path):
@@ -389,3 +404,24 @@ def test_networks_of_several_classes_are_refused_in_one_line():
     cfg = compose(["experiment=mixed_ring", "sim.enabled=false", "data.export=true"])
     with pytest.raises(RecordedDataError, match="one subsystem class"):
         run(cfg)
+
+
+def test_data_request_for_binding_and_not_rich_subsystems():
+    from ddism_lab.design.algorithm import DesignBlock
+    from ddism_lab.design.status import Status
+    from ddism_lab.recorded import data_request
+
+    b = DesignBlock.empty(np.arange(4), 2, 1, 9)
+    b.status[:], b.verified[:], b.T[:] = int(Status.CERTIFIED), True, 10
+
+    class Cert:
+        certified = False
+        Xi = np.array([-1.0, 0.2, -0.5, 0.0])
+
+    rows = data_request(b, Cert, z=9, m=1, margins=(0, 1), T_growth=2.0)
+    assert [r["subsystem"] for r in rows] == [1, 3]  # all verified: the binding ones
+    assert "binds the small-gain test" in rows[0]["reason"] and rows[0]["samples"] == 11
+    b.status[2], b.verified[2] = int(Status.DATA_NOT_RICH), False
+    rows = data_request(b, Cert, z=9, m=1, margins=(0, 1), T_growth=2.0)
+    assert [r["subsystem"] for r in rows] == [2]
+    assert rows[0]["T_design"] == 20 and rows[0]["samples"] == 21 and rows[0]["round"] == 1
