@@ -227,7 +227,7 @@ def kernel_vs_limit(ring_res, rows: list, horizon: float) -> None:
     net, block = ring_res.network, ring_res.block
     print(f"\nkernel vs the plain fused-loop limit (paper ring N=2000, ISM, {horizon} s, 1 core):")
     lim, ker = [], []
-    for _ in range(2):  # alternate, so both see the same machine load
+    for _ in range(3):  # alternate, so both see the same machine load
         lim.append(plain_loop_rate(net, block, horizon=horizon))
         ker.append(run_case("paper ring, fused kernel", net, block, horizon=horizon,
                             rows=rows).metrics["subsystem_steps_per_s"])  # fmt: skip
@@ -235,7 +235,7 @@ def kernel_vs_limit(ring_res, rows: list, horizon: float) -> None:
     npy = run_case("paper ring, numpy step", net, block, horizon=0.02, engine="numpy", rows=rows)
     k, p = max(ker), max(lim)
     print(
-        f"  best of 2: kernel {k:.3g}, plain loop {p:.3g} ({k / p:.2f} of the limit; goal "
+        f"  best of 3: kernel {k:.3g}, plain loop {p:.3g} ({k / p:.2f} of the limit; goal "
         f">= 0.75 and >= 3e7 per core), numpy {npy.metrics['subsystem_steps_per_s']:.3g}"
     )
 
