@@ -44,7 +44,13 @@ import numpy as np
 from ddism_lab.data import CollectionSettings, DataError
 from ddism_lab.design.algorithm import DesignSettings
 from ddism_lab.design.ism import ISMSettings, ISMSettingsError
-from ddism_lab.design.iss import FORMULATIONS, OBJECTIVES, ISSSettings, ISSSettingsError
+from ddism_lab.design.iss import (
+    FORMULATIONS,
+    OBJECTIVES,
+    ISSSettings,
+    ISSSettingsError,
+    design_step,
+)
 from ddism_lab.design.verify import VerifySettings
 from ddism_lab.util import to_plain
 
@@ -138,6 +144,10 @@ class DesignConf:
     robust: bool = False
     gain_weight: float = 0.0
     tune_samples: int = 8
+    step: Any = None  # s; null = max(sim.dt, sim.control_period) (ddism_lab.design.iss.design_step)
+    step_fraction: float = 0.2
+    spectral_rule: str = "auto"
+    T_min: Any = None  # null = z_i + m_i (Lemma 1: [Delta; U] of full row rank)
 
 
 @dataclass
@@ -487,6 +497,9 @@ def validate_config(cfg: Any) -> RunSettings:
                 data, "savgol_order", "data", integer=True, minimum=1, default=dd["savgol_order"]
             ),
             precision=str(data.get("precision", dd["precision"])),
+            experiments=_num(
+                data, "experiments", "data", integer=True, minimum=1, default=dd["experiments"]
+            ),
         )
         for key, known in (("formulation", FORMULATIONS), ("objective", OBJECTIVES)):
             if key in design and design[key] not in known:
@@ -502,6 +515,9 @@ def validate_config(cfg: Any) -> RunSettings:
             interface=str(design.get("interface", "cvxpy")),
             robust=bool(design.get("robust", False)),
             gain_weight=_num(design, "gain_weight", "design", minimum=0, default=0.0),
+            step=design_step(design, _section(cfg, "sim")),
+            step_fraction=_num(design, "step_fraction", "design", positive=True, default=0.2),
+            spectral_rule=str(design.get("spectral_rule", "auto")),
         )
         C = ism.get("C")
         ism_kw: dict[str, Any] = {}
@@ -540,8 +556,15 @@ def validate_config(cfg: Any) -> RunSettings:
         ),
         max_rounds=_num(design, "max_rounds", "design", integer=True, minimum=1, default=5),
         T_growth=_num(design, "T_growth", "design", minimum=1.0, default=2.0),
+        T_min=(
+            n_features + plant.n_inputs  # Lemma 1: [Delta; U] of full row rank needs T >= z + m
+            if design.get("T_min") is None
+            else _num(design, "T_min", "design", integer=True, minimum=2)
+        ),
     )
-    _check_rank_condition(data_s.T, n_features, dict(cfg["dictionary"]), design_s)
+    _check_rank_condition(
+        max(data_s.T, design_s.T_min), n_features, dict(cfg["dictionary"]), design_s
+    )
     kappa = _num(design, "kappa", "design", positive=True)
     mu = _num(design, "mu", "design", positive=True)
     backend = str(par.get("backend", "loky"))

@@ -87,6 +87,17 @@ class CollectionSettings:
         times ``x1**2 = 2.5e11`` is the sliding variable's mismatch (README, "Known limits").
         ``auto`` is ``extended`` with ``derivative="exact"`` and no noise on a platform whose
         ``np.longdouble`` is wider than float64, else ``float64``.
+    experiments : int
+        Number of experiment pairs whose samples are stacked into the ``T`` columns (the
+        paper's single pair is 1). Pair ``j`` starts from its own random ``x0_j`` (shared by its
+        excited and zero-input runs) and lasts ``ceil(T / experiments)`` samples. Still the
+        paper's method: Lemma 1 and Theorem 2 use the data only through the sample-wise
+        equations ``x_dot(t_k) = A Z(x(t_k)) + B u(t_k) + D w(t_k)`` (eqs. ``data_ct``), which
+        hold for every column whichever trajectory it comes from, and through the ranks of
+        ``Delta_i``, ``bar Delta_i`` (Remark 3). Several short pairs help where one long pair
+        cannot: a zero-input trajectory on an invariant set (a torque-free rigid body keeps two
+        invariants, so ``bar Delta_i`` is rank-deficient whatever ``T``) or an open loop that
+        escapes over a long horizon. Algorithm 1 raises it by itself when it sees either case.
     """
 
     T: int = 10
@@ -103,6 +114,7 @@ class CollectionSettings:
     savgol_window: int = 7
     savgol_order: int = 3
     precision: str = "auto"
+    experiments: int = 1
 
     def __post_init__(self) -> None:
         if not isinstance(self.T, int | np.integer) or self.T < 2:
@@ -137,6 +149,13 @@ class CollectionSettings:
         if self.savgol_window < 3 or self.savgol_window % 2 == 0:
             raise DataError(
                 f"data.savgol_window must be an odd integer >= 3, got {self.savgol_window!r}"
+            )
+        if not isinstance(self.experiments, int | np.integer) or not 1 <= self.experiments:
+            raise DataError(f"data.experiments must be an integer >= 1, got {self.experiments!r}")
+        if self.experiments > self.T:
+            raise DataError(
+                f"data.experiments={self.experiments} exceeds data.T={self.T}: every experiment "
+                "pair needs at least one sample"
             )
         if not 1 <= self.savgol_order < self.savgol_window:
             raise DataError(
@@ -410,42 +429,48 @@ def collect_trajectories(
         raise DataError(f"D has shape {D.shape}, expected (S, n, p) = ({S}, {n}, p)")
     p = D.shape[2]
     T = int(settings.T)
+    k_exp = int(settings.experiments)
+    L = -(-T // k_exp)  # samples per experiment pair (the last pairs' tails are dropped)
     lead, tail = settings.margins
-    K = T + lead + tail
-    x0 = np.empty((S, n))
-    U = np.empty((S, m, K))
-    W = np.zeros((S, p, K))
-    Wbar = np.zeros((S, p, K))
+    K = L + lead + tail
+    SK = S * k_exp  # trajectories: subsystem r, experiment j at row r * k_exp + j
+    x0 = np.empty((SK, n))
+    U = np.empty((SK, m, K))
+    W = np.zeros((SK, p, K))
+    Wbar = np.zeros((SK, p, K))
     noise = settings.noise_std > 0
     if noise:
-        nX = np.empty((S, n, K))
-        nXbar = np.empty((S, n, K))
-        nD = np.empty((S, n, T))
-        nDbar = np.empty((S, n, T))
+        nX = np.empty((SK, n, K))
+        nXbar = np.empty((SK, n, K))
+        nD = np.empty((SK, n, L))
+        nDbar = np.empty((SK, n, L))
     for r, i in enumerate(index):
         rng = subsystem_rng(seed, int(i), round_)
-        x0[r] = rng.uniform(-settings.x0_amplitude, settings.x0_amplitude, size=n)
-        U[r] = _excitation(rng, m, K, settings)
-        if settings.internal_input == "random" and p:
-            a = settings.internal_amplitude
-            W[r] = rng.uniform(-a, a, size=(p, K))
-            Wbar[r] = rng.uniform(-a, a, size=(p, K))
-        if noise:  # drawn last, so noise-free data are the same with or without this option
-            nX[r], nXbar[r] = rng.standard_normal((2, n, K))
-            nD[r], nDbar[r] = rng.standard_normal((2, n, T))
-    DW = np.einsum("snp,spt->snt", D, W)
-    DWbar = np.einsum("snp,spt->snt", D, Wbar)
+        for j in range(k_exp):  # one experiment: the paper's draws in the paper's order
+            q = r * k_exp + j
+            x0[q] = rng.uniform(-settings.x0_amplitude, settings.x0_amplitude, size=n)
+            U[q] = _excitation(rng, m, K, settings)
+            if settings.internal_input == "random" and p:
+                a = settings.internal_amplitude
+                W[q] = rng.uniform(-a, a, size=(p, K))
+                Wbar[q] = rng.uniform(-a, a, size=(p, K))
+            if noise:  # drawn last, so noise-free data are the same with or without this option
+                nX[q], nXbar[q] = rng.standard_normal((2, n, K))
+                nD[q], nDbar[q] = rng.standard_normal((2, n, L))
+    Dk = np.repeat(D, k_exp, axis=0)
+    DW = np.einsum("snp,spt->snt", Dk, W)
+    DWbar = np.einsum("snp,spt->snt", Dk, Wbar)
     Xfull = _simulate(plant, x0, U, DW, settings)
     Xbarfull = _simulate(plant, x0, np.zeros_like(U), DWbar, settings)
-    win = slice(lead, lead + T)
+    win = slice(lead, lead + L)
     if settings.derivative == "exact":
         # exact samples of f at the (float64) sampled states; in extended precision when asked,
         # so the data equations X^+ = A Z(X) + B U + D W hold to ~1e-19 (precision docstring)
         dt = np.longdouble if settings.extended else np.float64
         Xw, Xbw = Xfull[:, :, win].astype(dt), Xbarfull[:, :, win].astype(dt)
         with np.errstate(all="ignore"):
-            Xdot = _rhs(plant, Xw, U[:, :, win].astype(dt), _dw(D, W[:, :, win], dt))
-            Xdotbar = _rhs(plant, Xbw, np.zeros((S, m, T), dt), _dw(D, Wbar[:, :, win], dt))
+            Xdot = _rhs(plant, Xw, U[:, :, win].astype(dt), _dw(Dk, W[:, :, win], dt))
+            Xdotbar = _rhs(plant, Xbw, np.zeros((SK, m, L), dt), _dw(Dk, Wbar[:, :, win], dt))
         if noise:
             Xdot = Xdot + settings.noise_std * nD
             Xdotbar = Xdotbar + settings.noise_std * nDbar
@@ -455,8 +480,18 @@ def collect_trajectories(
     if settings.derivative != "exact":
         Xdot = estimate_derivative(Xfull, settings)[:, :, win]
         Xdotbar = estimate_derivative(Xbarfull, settings)[:, :, win]
-    U, W, Wbar = U[:, :, win], W[:, :, win], Wbar[:, :, win]
-    X, Xbar = Xfull[:, :, win], Xbarfull[:, :, win]
+
+    def stack(a: np.ndarray) -> np.ndarray:
+        """(S * k, rows, L) -> (S, rows, T): the pairs' samples side by side, first T kept."""
+        if k_exp == 1:
+            return a
+        rows = a.shape[1]
+        a = a.reshape(S, k_exp, rows, L).transpose(0, 2, 1, 3).reshape(S, rows, k_exp * L)
+        return np.ascontiguousarray(a[:, :, :T])
+
+    U, W, Wbar = stack(U[:, :, win]), stack(W[:, :, win]), stack(Wbar[:, :, win])
+    X, Xbar = stack(Xfull[:, :, win]), stack(Xbarfull[:, :, win])
+    Xdot, Xdotbar = stack(Xdot), stack(Xdotbar)
     return Dataset(
         U=U,
         X=X,

@@ -116,8 +116,10 @@ def design_network(
     dict_d = network.dictionary.to_spec()
     lost: list[dict] = []
 
-    def collect_and_design(idx: np.ndarray, rnd: int, T: int) -> DesignBlock:
+    def collect_and_design(idx: np.ndarray, rnd: int, T: int, plan=None) -> DesignBlock:
         data_s = dataclasses.replace(settings.data, T=T)
+        if plan is not None:  # Algorithm 1's re-collection plan (experiments, excitation)
+            data_s = plan.apply(data_s)
         shards = plan_shards(idx, settings.parallel.n_jobs, settings.parallel.shard_size)
         tasks = []
         for sh in shards:

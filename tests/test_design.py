@@ -62,8 +62,11 @@ def test_formulations_and_interfaces_agree():
     }
     ref = blocks[("eliminated", "direct")]
     assert ref.ok.sum() >= 9  # the others are flagged, not wrong (Algorithm 1 recollects them)
+    def at_cap(b):  # solved within design.cond_cap (not with the relaxed cap of CAP_RELAX)
+        return b.ok & (b.scalars["alpha2"] / b.scalars["alpha1"] <= 100 * (1 + 1e-6))
+
     for key, b in blocks.items():
-        both = ref.ok & b.ok
+        both = at_cap(ref) & at_cap(b)
         assert both.sum() >= 6, key
         # alpha1 = 1 / lambda_max(Phi) is the optimum of max_alpha1: unique
         np.testing.assert_allclose(
@@ -73,7 +76,8 @@ def test_formulations_and_interfaces_agree():
         np.testing.assert_allclose(b.B_hat[both], ref.B_hat[both], atol=1e-8)
     # the two interfaces solve the same conic problem
     cv = blocks[("eliminated", "cvxpy")]
-    np.testing.assert_allclose(cv.P[cv.ok], ref.P[cv.ok], rtol=1e-4)
+    same = at_cap(cv) & at_cap(ref)
+    np.testing.assert_allclose(cv.P[same], ref.P[same], rtol=1e-4)
 
 
 def test_certificate_rechecked_with_returned_numbers():
@@ -201,13 +205,22 @@ def test_infeasible_subsystem_reported_not_raised():
 
 # ------------------------------------------------------------------ Algorithm 1
 def test_algorithm1_collects_again_with_longer_T():
-    """Round 0 with T = z_i fails everywhere; round 1 doubles T and certifies."""
-    res = run(compose(["experiment=smoke", "data.T=9"]))
+    """Round 0 with T = z_i (T_min lowered on purpose) fails everywhere; round 1 doubles T."""
+    res = run(compose(["experiment=smoke", "data.T=9", "design.T_min=2", "sim.enabled=false"]))
     rounds = res.metrics["rounds"]
     assert rounds[0]["T"] == 9 and rounds[0]["n_ok"] == 0
+    assert rounds[0]["failures"] == {"data_not_rich": res.metrics["N"]}
+    assert rounds[0]["plan"]["T"] == [18]
     assert rounds[1]["T"] == 18 and rounds[1]["n_ok"] == res.metrics["N"]
     assert res.metrics["certified"]
     assert set(res.block.round) == {1}
+
+
+def test_T_starts_at_z_plus_m():
+    """data.T below z_i + m_i: Algorithm 1 starts at T_min = z_i + m_i (Lemma 1's rank)."""
+    res = run(compose(["experiment=smoke", "data.T=6", "sim.enabled=false"]))
+    assert res.metrics["rounds"][0]["T"] == 9 + 1
+    assert res.metrics["certified"]
 
 
 def test_failed_run_exits_nonzero_with_reason(tmp_path):

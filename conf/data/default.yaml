@@ -10,3 +10,4 @@ derivative: exact          # exact (noise-free, the paper) | forward | central |
 substeps: 2                # RK4 steps per sampling interval (h = 5 ms: local error ~1e-10; exact derivative samples are f at the sampled states, so the data are consistent whatever the step)
 prbs_hold: 1
 precision: auto            # auto | extended | float64: exact derivative samples in np.longdouble (auto: where wider than float64, noise-free exact data); needed from the paper's [-5e5, 5e5]
+experiments: 1             # experiment pairs stacked into the T samples (each from its own x0); Algorithm 1 raises it when the zero-input data stay on an invariant set or the open loop escapes

@@ -13,4 +13,8 @@ max_rounds: 5              # Algorithm 1 "collect again" rounds
 T_growth: 2.0              # T grows by this factor each round
 interface: direct          # direct (eliminated SDP assembled by hand, straight to Clarabel) | cvxpy (DPP-compiled)
 b_tol: 1.0e-6              # relative check of the B_i estimate (eq. lemma_B) against joint least squares
-gain_weight: 0.0           # beyond the paper: > 0 adds gain_weight * beta, K_1 Phi K_1' <= beta I (bounded gains; multi-input)
+gain_weight: 0.0           # explicit override (beyond the paper): > 0 adds gain_weight * beta with K_1 Phi K_1' <= beta I; the default path bounds the spectrum instead (spectral_rule)
+spectral_rule: auto        # auto | always | off: usable certificates, |lambda(F_1)| <= step_fraction / step where the paper's SDP gives faster modes (LMI region; status gain_excessive if infeasible)
+step: null                 # s; null = max(sim.dt, sim.control_period), the step the closed loop runs at
+step_fraction: 0.2         # nu: fastest data-based closed-loop mode |lambda| <= nu / step (explicit Euler needs < 2)
+T_min: null                # null = z_i + m_i (Lemma 1: [Delta; U] of full row rank); Algorithm 1 starts at max(data.T, T_min)

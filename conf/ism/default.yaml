@@ -1,6 +1,6 @@
 # Lemmas 1 and 3
-c_rule: fixed              # fixed | pseudo_inverse | transpose
-C: [[1.0, 1.0]]            # the paper's C_i
+c_rule: auto               # auto (C below where it has shape (m, n) and C B > 0, else pseudo_inverse) | fixed | pseudo_inverse | transpose
+C: [[1.0, 1.0]]            # the paper's C_i (used by auto for 2-state, single-input subsystems)
 theta_margin: 0.005        # Theta_i = (1 + margin) * bound of eq. Theta (20.1 for Gamma = 20)
 boundary_layer: 0.0        # 0 = the paper's discontinuous law
 b_estimator: lemma         # lemma (eq. lemma_B, the paper) | joint (both trajectories, for noisy data)

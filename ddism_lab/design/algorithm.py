@@ -27,13 +27,22 @@ from ddism_lab.design.iss import (
     ISSSettings,
     check_data_batch,
     data_matrices,
+    in_region,
     refine_gains,
     solve_iss_batch,
 )
 from ddism_lab.design.status import HINTS, Status
 from ddism_lab.design.verify import CHECKS, VerifySettings, verify_batch
 
-__all__ = ["DesignSettings", "DesignBlock", "design_dataset", "run_algorithm1", "STAGES"]
+__all__ = [
+    "DesignSettings",
+    "DesignBlock",
+    "CollectionPlan",
+    "design_dataset",
+    "run_algorithm1",
+    "design_summary",
+    "STAGES",
+]
 
 STAGES = ("data", "sdp", "ism", "verify")
 SCALARS = (
@@ -46,23 +55,73 @@ SCALARS = (
     "theta_bound",
     "cond_delta",
     "cond_delta_bar",
+    "rank_delta",
+    "rank_delta_bar",
     "res_data",
     "res_data_bar",
     *CHECKS,
     "ism_margin",
     "mismatch_pred",
+    "max_abs_K",
+    "max_abs_K1",
+    "fastest_mode",
+    "euler_margin",
 )
 
 
 @dataclass(frozen=True)
 class DesignSettings:
-    """All design settings of Algorithm 1."""
+    """All design settings of Algorithm 1.
+
+    Parameters
+    ----------
+    iss, ism, verify
+        Theorem 2, Lemmas 1/3 and the a-posteriori checks.
+    max_rounds : int
+        Rounds of "collect again".
+    T_growth : float
+        Factor on ``T`` where a longer horizon is what the data need.
+    T_min : int
+        Smallest ``T`` Algorithm 1 starts from: ``z_i + m_i`` (Lemma 1's ``[Delta; U]`` needs
+        full row rank, so ``T >= z_i + m_i``; the config sets it from the dictionary and the
+        plant's inputs); round 0 uses ``max(data.T, T_min)``.
+    max_experiments : int
+        Cap on the experiment pairs a re-collection may stack (``data.experiments``).
+    """
 
     iss: ISSSettings = field(default_factory=ISSSettings)
     ism: ISMSettings = field(default_factory=ISMSettings)
     verify: VerifySettings = field(default_factory=VerifySettings)
     max_rounds: int = 5
     T_growth: float = 2.0
+    T_min: int = 0
+    max_experiments: int = 64
+
+
+@dataclass(frozen=True)
+class CollectionPlan:
+    """How Algorithm 1 asks for a subsystem's next data (beside ``T``).
+
+    ``experiments`` experiment pairs stacked (``data.experiments``) and the excitation and
+    initial-state amplitudes scaled by ``excitation_scale``. :meth:`apply` turns the data
+    settings of a run into the re-collection's (any dataclass with ``experiments``,
+    ``amplitude`` and ``x0_amplitude``), so this package never imports the data module.
+    """
+
+    experiments: int = 1
+    excitation_scale: float = 1.0
+
+    def apply(self, data_settings):
+        """The data settings for this plan (``T`` set by the caller)."""
+        import dataclasses
+
+        base_k = int(getattr(data_settings, "experiments", 1))
+        return dataclasses.replace(
+            data_settings,
+            experiments=int(min(max(base_k, self.experiments), data_settings.T)),
+            amplitude=data_settings.amplitude * self.excitation_scale,
+            x0_amplitude=data_settings.x0_amplitude * self.excitation_scale,
+        )
 
 
 #: per-subsystem array fields of a DesignBlock (leading axis S), the index first
@@ -278,6 +337,30 @@ def design_dataset(
             block.verified[r] = False
         elif not ok[j]:
             block.status[r], block.messages[r] = int(Status.VERIFICATION_FAILED), vmsgs[j]
+    # usable gains (ISSSettings.spectral_rule): the nominal closed loop x' = F_1 x with the
+    # data-based F_1 = E G_1; its fastest mode and the explicit-Euler margin of the step
+    # 1 - max |1 + h lambda| (> 0: the step is stable for the closed loop), re-checked here
+    K_r = block.K[rows]
+    sc["max_abs_K"][rows] = np.abs(K_r).max(axis=(1, 2))
+    sc["max_abs_K1"][rows] = np.abs(K_r[:, :, :n]).max(axis=(1, 2))
+    with np.errstate(all="ignore"):
+        lam = np.linalg.eigvals(np.nan_to_num(block.F[rows][:, :, :n]))
+    sc["fastest_mode"][rows] = np.abs(lam).max(axis=1)
+    iss_s = settings.iss
+    if iss_s.step > 0:
+        sc["euler_margin"][rows] = 1.0 - np.abs(1.0 + iss_s.step * lam).max(axis=1)
+    omega = iss_s.omega
+    if np.isfinite(omega) and iss_s.formulation == "eliminated":
+        inside = in_region(lam, omega).all(axis=1)
+        for j in np.flatnonzero(block.verified[rows] & ~inside):
+            r = rows[j]
+            block.verified[r] = False
+            block.status[r] = int(Status.GAIN_EXCESSIVE)
+            block.messages[r] = (
+                f"the certified closed loop F_1 has modes outside the disk |lambda + w/2| <= "
+                f"w/2, w = design.step_fraction / design.step = {omega:.4g} rad/s (fastest "
+                f"|lambda|={sc['fastest_mode'][r]:.4g}); {HINTS[Status.GAIN_EXCESSIVE]}"
+            )
     # Lemma 3's margin eta_i and, over the operating box ism.region, the predicted mismatch of
     # the data-based transient function (the data's rounding amplified by |G_i| and Z(x))
     sc["ism_margin"][rows] = ism_margin_batch(ism.CB, ism.Theta, dataset.gamma_bound[rows])
@@ -313,7 +396,11 @@ def design_dataset(
 
 @dataclass
 class RoundReport:
-    """What happened in one round of Algorithm 1."""
+    """What happened in one round of Algorithm 1.
+
+    ``failures`` counts the attempted subsystems that failed, by status label; ``first`` gives
+    the first such subsystem's message per status; ``plan`` what the next round changes.
+    """
 
     round: int
     n_attempted: int
@@ -321,15 +408,30 @@ class RoundReport:
     T: int | list[int]
     composition: dict
     wall_s: float
+    failures: dict = field(default_factory=dict)
+    first: dict = field(default_factory=dict)
+    plan: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """JSON-able form."""
         return self.__dict__.copy()
 
 
+def _round_failures(block: DesignBlock, todo: np.ndarray) -> tuple[dict, dict]:
+    counts: dict[str, int] = {}
+    first: dict[str, dict] = {}
+    bad = todo[~block.ok[todo]]
+    for r in bad:
+        label = Status(int(block.status[r])).label
+        counts[label] = counts.get(label, 0) + 1
+        if label not in first:
+            first[label] = {"subsystem": int(block.index[r]), "message": block.messages[int(r)]}
+    return counts, first
+
+
 def run_algorithm1(
     n_subsystems: int,
-    collect_and_design: Callable[[np.ndarray, int, int], DesignBlock],
+    collect_and_design: Callable[..., DesignBlock],
     compose: Callable[[DesignBlock], NetworkCertificate],
     T0: int,
     settings: DesignSettings,
@@ -341,18 +443,32 @@ def run_algorithm1(
     Parameters
     ----------
     n_subsystems : int
-    collect_and_design : callable ``(indices, round, T) -> DesignBlock``
-        Collects new data for the given subsystems and designs them (possibly in parallel).
+    collect_and_design : callable ``(indices, round, T[, plan]) -> DesignBlock``
+        Collects new data for the given subsystems and designs them (possibly in parallel);
+        ``plan`` (a :class:`CollectionPlan`, passed only when it differs from the default)
+        says how many experiment pairs to stack and how to scale the excitation.
     compose : callable ``(block) -> NetworkCertificate``
         Theorem 3 on the full block.
     T0 : int
-        Samples in round 0. A subsystem collected again gets a new excitation; its ``T``
-        grows by ``T_growth`` when its data were not rich enough (or precision-limited for
-        ``ism.region``), and from the second
-        repetition on in any case.
+        Samples in round 0 (at least ``settings.T_min``).
     settings : DesignSettings
     log : callable, optional
-        Receives one line per round.
+        Receives one line per round (and the first cause when the network is not certified).
+
+    Notes
+    -----
+    A subsystem collected again always gets a new excitation; what else changes depends on
+    why it failed (the re-collection adapts to what went wrong):
+
+    - data that blew up (``data_invalid``, ``data_unbounded``): the excitation and initial
+      box are halved and the horizon of each experiment is halved (twice the experiment
+      pairs, same ``T``);
+    - zero-input data that stay rank-deficient (``bar Delta_i``, e.g. an invariant set): twice
+      the experiment pairs from new initial states, same ``T`` (a longer ``T`` cannot help);
+    - excited data not rich, or ``precision_limited``: ``T`` grows by ``T_growth``;
+    - any other failure (SDP, gains, verification, small gain): from the second repetition
+      on ``T`` grows together with the experiment pairs, so each experiment's horizon stays
+      the same (an open-loop-unstable plant does not escape over a longer record).
 
     Returns
     -------
@@ -361,15 +477,20 @@ def run_algorithm1(
     reports: list[RoundReport] = []
     block: DesignBlock | None = None
     todo = np.arange(n_subsystems, dtype=np.int64)
-    T_next = np.full(n_subsystems, int(T0), np.int64)
+    T_next = np.full(n_subsystems, max(int(T0), int(settings.T_min)), np.int64)
+    k_next = np.ones(n_subsystems, np.int64)
+    a_next = np.ones(n_subsystems)
     cert = None
     for rnd in range(max(1, settings.max_rounds)):
         t0 = time.perf_counter()
-        # one call per distinct T (a round may mix new excitations and longer horizons)
-        Ts = np.unique(T_next[todo])
-        for T in Ts:
-            sel = todo[T_next[todo] == T]
-            new = collect_and_design(sel, rnd, int(T))
+        # one call per distinct (T, plan) (a round may mix new excitations and longer horizons)
+        keys = sorted({(int(T_next[i]), int(k_next[i]), float(a_next[i])) for i in todo})
+        for T, k, a in keys:
+            sel = todo[(T_next[todo] == T) & (k_next[todo] == k) & (a_next[todo] == a)]
+            if k == 1 and a == 1.0:
+                new = collect_and_design(sel, rnd, int(T))
+            else:
+                new = collect_and_design(sel, rnd, int(T), CollectionPlan(k, a))
             if block is None:
                 block = new
             else:
@@ -377,23 +498,27 @@ def run_algorithm1(
         assert block is not None
         cert = compose(block)
         ok = block.ok
-        T_label = int(Ts[0]) if Ts.size == 1 else [int(t) for t in Ts]
-        reports.append(
-            RoundReport(
-                rnd,
-                int(todo.size),
-                int(ok[todo].sum()),
-                T_label,
-                cert.to_dict(),
-                time.perf_counter() - t0,
-            )
+        Ts = sorted({k[0] for k in keys})
+        T_label = int(Ts[0]) if len(Ts) == 1 else [int(t) for t in Ts]
+        counts, first = _round_failures(block, todo)
+        report = RoundReport(
+            rnd,
+            int(todo.size),
+            int(ok[todo].sum()),
+            T_label,
+            cert.to_dict(),
+            time.perf_counter() - t0,
+            failures=counts,
+            first=first,
         )
+        reports.append(report)
         if log:
             log(
                 f"round {rnd}: designed {todo.size} subsystem(s) with T={T_label}, "
                 f"{int(ok.sum())}/{n_subsystems} verified, composition "
                 f"{'holds' if cert.certified else 'fails'}"
                 + (f" (kappa={cert.kappa:.4g})" if cert.certified else f": {cert.message}")
+                + (f"; failures {counts}" if counts else "")
             )
         if cert.certified:
             break
@@ -402,17 +527,86 @@ def run_algorithm1(
             # all verified but the small-gain test fails: collect again for the binding ones
             failed = np.flatnonzero(cert.Xi >= 0)
         todo = failed.astype(np.int64)
-        if todo.size == 0:
+        if todo.size == 0 or rnd == max(1, settings.max_rounds) - 1:
             break
-        # step 2 again: new excitation for everyone; a longer horizon where the data were not
-        # rich enough or too ill-conditioned for ism.region (|G_i| falls with T), and for
-        # everyone from the second repetition on
-        short = np.isin(
-            block.status[todo], [int(Status.DATA_NOT_RICH), int(Status.PRECISION_LIMITED)]
-        )
-        grow = short | (rnd >= 1)
-        T_next[todo] = np.where(
-            grow, np.ceil(block.T[todo] * settings.T_growth).astype(np.int64), block.T[todo]
-        )
+        st = block.status[todo]
+        blew = np.isin(st, [int(Status.DATA_INVALID), int(Status.DATA_UNBOUNDED)])
+        sc = block.scalars
+        z = block.K.shape[2]
+        m = block.K.shape[1]
+        bar_deficient = (st == int(Status.DATA_NOT_RICH)) & (sc["rank_delta_bar"][todo] < z)
+        excited_short = (st == int(Status.DATA_NOT_RICH)) & ~bar_deficient
+        longer = excited_short | (st == int(Status.PRECISION_LIMITED))
+        other = ~(blew | bar_deficient | longer)
+        T_cur = block.T[todo].astype(np.int64)
+        grow = np.ceil(T_cur * settings.T_growth).astype(np.int64)
+        T_new = np.where(longer | (other & (rnd >= 1)), grow, T_cur)
+        T_new = np.maximum(T_new, z + m)
+        k_cur = k_next[todo]
+        k_new = np.where(blew | bar_deficient, 2 * k_cur, k_cur)
+        k_new = np.where(other & (rnd >= 1), np.ceil(k_cur * T_new / T_cur), k_new)
+        k_new = np.clip(k_new, 1, np.minimum(settings.max_experiments, T_new)).astype(np.int64)
+        T_next[todo], k_next[todo] = T_new, k_new
+        a_next[todo] = np.where(blew, 0.5 * a_next[todo], a_next[todo])
+        report.plan = {
+            "T": sorted({int(t) for t in T_new}),
+            "experiments": sorted({int(k) for k in k_new}),
+            "excitation_scale": sorted({float(a) for a in a_next[todo]}),
+        }
     assert block is not None and cert is not None
+    if log and not cert.certified:
+        log(design_summary(block, reports)["line"])
     return block, cert, reports
+
+
+def _extreme(values: np.ndarray, fn) -> float:
+    v = values[np.isfinite(values)]
+    return float(fn(v)) if v.size else float("nan")
+
+
+def design_summary(block: DesignBlock, reports: list[RoundReport]) -> dict:
+    """Network extremes of the design and Algorithm 1's failure history (for metrics.json).
+
+    Returns
+    -------
+    dict
+        ``max_abs_K``, ``max_abs_K1``, ``fastest_mode`` (max over the verified subsystems),
+        ``euler_margin`` (min), ``failures_by_round`` (per round, counts by status),
+        ``first_cause`` (the first round with failures: its most frequent status, a message
+        and the hint) and ``line`` (one sentence naming it).
+    """
+    ok = block.ok
+    sc = block.scalars
+    out = {
+        "max_abs_K": _extreme(sc["max_abs_K"][ok], np.max),
+        "max_abs_K1": _extreme(sc["max_abs_K1"][ok], np.max),
+        "fastest_mode": _extreme(sc["fastest_mode"][ok], np.max),
+        "euler_margin": _extreme(sc["euler_margin"][ok], np.min),
+        "failures_by_round": [dict(r.failures) for r in reports],
+        "first_cause": None,
+    }
+    first = next((r for r in reports if r.failures), None)
+    if first is None:
+        out["line"] = f"all {len(block)} subsystem(s) verified in round 0"
+        return out
+    label = max(first.failures, key=lambda k: first.failures[k])
+    st = next(s for s in Status if s.label == label)
+    msg = first.first[label]["message"]
+    out["first_cause"] = {
+        "round": first.round,
+        "status": label,
+        "count": first.failures[label],
+        "subsystem": first.first[label]["subsystem"],
+        "message": msg,
+        "hint": HINTS.get(st, ""),
+    }
+    final = reports[-1].failures
+    n_bad = int((~ok).sum())
+    out["line"] = (
+        (f"{n_bad}/{len(block)} subsystem(s) not verified after {len(reports)} round(s) "
+         f"(last round: {final}); " if n_bad else "")
+        + f"first cause (round {first.round}): {label} x{first.failures[label]}, e.g. "
+        f"subsystem {first.first[label]['subsystem']}: {msg}"
+        + ("" if HINTS.get(st, "") in msg else f"; hint: {HINTS.get(st, '')}")
+    )
+    return out

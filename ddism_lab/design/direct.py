@@ -69,13 +69,15 @@ def _settings(max_iter: int) -> clarabel.DefaultSettings:
     return s
 
 
-@lru_cache(maxsize=32)
-def _structure(n: int, r: int, objective: str, m: int = 0):
+@lru_cache(maxsize=64)
+def _structure(n: int, r: int, objective: str, m: int = 0, disk: bool = False):
     """Constant parts of the conic problem for a shape.
 
     Returns the dense template of ``A`` (data-independent blocks filled), the linear maps
     from ``vec(M1)`` and ``vec(M2)`` to the thm4 block, ``q``, the cones, the CSC pattern
-    and ``svec(I)``. ``m > 0`` adds the gain block (variable ``beta`` last).
+    and ``svec(I)``. ``m > 0`` adds the gain block (variable ``beta`` last); ``disk`` adds the
+    spectral block ``[[Phi/2, Phi/2 + W/w], [(Phi/2 + W/w)', Phi/2]] >= 0`` (rows last, filled by
+    :func:`assemble_batch`).
     """
     Eb = _bases(n)
     kphi = Eb.shape[0]
@@ -86,7 +88,8 @@ def _structure(n: int, r: int, objective: str, m: int = 0):
     n_blocks = 4 if objective == "max_alpha1" else 2
     rows0 = n_blocks * d + (0 if objective == "max_alpha1" else 1)
     dg = (m + n) * (m + n + 1) // 2 if m else 0
-    rows = rows0 + dg
+    dd = n * (2 * n + 1) if disk else 0
+    rows = rows0 + dg + dd
     t_col = kphi + r * n
     A = np.zeros((rows, nv))
     A[:d, :kphi] = 0.0  # thm4 block: data-dependent
@@ -143,6 +146,8 @@ def _structure(n: int, r: int, objective: str, m: int = 0):
         cones.append(clarabel.ZeroConeT(1))
     if m:
         cones.append(clarabel.PSDTriangleConeT(m + n))
+    if disk:
+        cones.append(clarabel.PSDTriangleConeT(2 * n))
     indices = np.tile(np.arange(rows, dtype=np.int64), nv)
     indptr = np.arange(0, rows * nv + 1, rows, dtype=np.int64)
     P = sp.csc_matrix((nv, nv))
@@ -168,6 +173,7 @@ def _structure(n: int, r: int, objective: str, m: int = 0):
         "t_col": t_col,
         "gain": gain,
         "Eb": Eb,
+        "disk_rows": np.arange(rows0 + dg, rows),
     }
 
 
@@ -182,15 +188,22 @@ def assemble_batch(
     objective: str,
     Q1: np.ndarray | None = None,
     Q2: np.ndarray | None = None,
+    disk: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Conic data ``A`` (S, rows, nv) and ``b`` (S, rows) for a stack of subsystems.
 
     ``Q1`` (S, m, n) and ``Q2`` (S, m, r), with ``U Y = Q1 Phi + Q2 Gamma``, add the gain block.
+    ``disk`` (S,) of ``omega_i > 0`` adds the spectral block (eq. ``thm4``'s ``W = E Y = M1 Phi +
+    M2 Gamma`` is ``F_1 Phi`` with ``F_1 = E Y P`` the data-based closed loop's linear block):
+    ``[[r Phi, q Phi + W], [(q Phi + W)', r Phi]] >= 0`` with ``q = r = omega / 2`` puts every
+    eigenvalue of ``F_1`` in the disk of centre ``-omega/2`` and radius ``omega/2``
+    (Chilali-Gahinet LMI region, Lyapunov matrix ``Phi``), so ``|lambda| <= omega``; scaled by
+    ``1 / omega``.
     """
     S, n, _ = M1.shape
     r = M2.shape[2]
     m = 0 if Q1 is None else Q1.shape[1]
-    st = _structure(n, r, objective, m)
+    st = _structure(n, r, objective, m, disk is not None)
     d, kphi = st["d"], st["kphi"]
     A = np.broadcast_to(st["A"], (S, *st["A"].shape)).copy()
     A[:, :d, :kphi] = (
@@ -208,6 +221,22 @@ def assemble_batch(
         A[:, g["rows"], :kphi] = -g["w"][None, :, None] * Q1E[:, g["a"], g["c"], :]
         for p in range(r):
             A[:, g["rows"], kphi + p * n + g["c"]] = -g["w"][None, :] * Q2[:, g["a"], p]
+    if disk is not None:
+        Eb = st["Eb"]
+        inv = 1.0 / np.asarray(disk, float)  # (S,)
+        W = np.einsum("sab,kbc->skac", M1, Eb) * inv[:, None, None, None]  # (S, kphi, n, n)
+        L = np.zeros((S, kphi + r * n, 2 * n, 2 * n))
+        half = 0.5 * Eb[None]
+        L[:, :kphi, :n, :n] = half
+        L[:, :kphi, n:, n:] = half
+        L[:, :kphi, :n, n:] = half + W
+        L[:, :kphi, n:, :n] = np.swapaxes(half + W, -1, -2)
+        for p in range(r):
+            for qq in range(n):
+                col = kphi + p * n + qq
+                L[:, col, :n, n + qq] = M2[:, :, p] * inv[:, None]
+                L[:, col, n + qq, :n] = M2[:, :, p] * inv[:, None]
+        A[:, st["disk_rows"], : kphi + r * n] = -np.swapaxes(svec(L), 1, 2)
     b = np.zeros((S, st["rows"]))
     eps = float(lmi_margin)
     b[:, :d] = -(np.asarray(mu, float)[:, None] + eps) * st["sI"]
@@ -234,9 +263,10 @@ def solve_assembled(
     *,
     m: int = 0,
     gain_weight: float = 0.0,
+    disk: bool = False,
 ) -> tuple[str, np.ndarray | None, np.ndarray | None]:
     """Solve one assembled problem; returns ``(status, Phi, Gamma)``."""
-    st = _structure(n, r, objective, m)
+    st = _structure(n, r, objective, m, disk)
     Acsc = st["Acsc"]
     Acsc.data[:] = A.ravel(order="F")
     q = st["q"]
@@ -246,7 +276,9 @@ def solve_assembled(
     solver = clarabel.DefaultSolver(st["P"], q, Acsc, b, st["cones"], _settings(max_iter))
     sol = solver.solve()
     label = _LABELS.get(str(sol.status), str(sol.status).lower())
-    if label != "optimal":
+    # an almost-solved point is returned too (callers decide; every certificate is verified
+    # afterwards with the returned numbers, design.verify)
+    if label not in ("optimal", "optimal_inaccurate"):
         return label, None, None
     x = np.asarray(sol.x)
     kphi = st["kphi"]
@@ -254,7 +286,7 @@ def solve_assembled(
     Phi = np.zeros((n, n))
     Phi[r_idx, c_idx] = x[:kphi]
     Phi[c_idx, r_idx] = x[:kphi]
-    return "optimal", Phi, x[kphi : kphi + r * n].reshape(r, n)
+    return label, Phi, x[kphi : kphi + r * n].reshape(r, n)
 
 
 def solve_eliminated_direct(

@@ -38,7 +38,7 @@ __all__ = [
     "noise_level",
 ]
 
-C_RULES = ("fixed", "pseudo_inverse", "transpose")
+C_RULES = ("auto", "fixed", "pseudo_inverse", "transpose")
 
 
 class ISMSettingsError(ValueError):
@@ -51,13 +51,19 @@ class ISMSettings:
 
     Parameters
     ----------
-    c_rule : {"fixed", "pseudo_inverse", "transpose"}
+    c_rule : {"auto", "fixed", "pseudo_inverse", "transpose"}
         ``fixed`` uses ``C`` as given (the paper's ``[1 1]``); ``pseudo_inverse`` uses
         ``C = (B'B)^-1 B'`` of the estimate (``C B = I``); ``transpose`` uses ``C = B'``.
+        ``auto`` (the default) fits any ``n_i`` and ``m_i``: ``C`` as given where it has the
+        subsystem's shape ``(m, n)`` and ``C B_i`` is positive definite (the paper's ``[1 1]``
+        for its 2-state, single-input subsystem), else the data-based ``pseudo_inverse``.
     C : list of list of float or None
         The fixed ``C_i`` (m x n).
     theta_margin : float
         Relative margin over the bound of eq. ``Theta`` (0.005 gives the paper's 20.1 for 20).
+        A plant without perturbation (``gamma_bound = 0``) needs only ``Theta_i > 0`` (Lemma 3:
+        ``sigma' sigma_dot <= -Theta_i lambda_min(sym C_i B_i) |sigma|``); it gets ``Theta_i =
+        theta_margin ||C_i B_i|| / lambda_min(sym C_i B_i)``.
     boundary_layer : float
         Width of the optional boundary layer (0 = the paper's discontinuous law).
     b_estimator : {"lemma", "joint"}
@@ -84,7 +90,7 @@ class ISMSettings:
         (the band grows with ``Theta_i``).
     """
 
-    c_rule: str = "fixed"
+    c_rule: str = "auto"
     C: tuple[tuple[float, ...], ...] | None = ((1.0, 1.0),)
     theta_margin: float = 0.005
     boundary_layer: float = 0.0
@@ -163,14 +169,26 @@ def estimate_B(
 def choose_C(B_hat: np.ndarray, settings: ISMSettings) -> np.ndarray:
     """``C_i`` by the configured rule (one ``B_hat`` (n, m) or a stack (S, n, m))."""
     n, m = B_hat.shape[-2:]
+    Bt = np.swapaxes(B_hat, -1, -2)
+    if settings.c_rule == "auto":
+        C_fix = None if settings.C is None else np.asarray(settings.C, dtype=float)
+        C_pi = np.linalg.solve(Bt @ B_hat, Bt)
+        if C_fix is None or C_fix.shape != (m, n):
+            return C_pi
+        CB = C_fix @ B_hat
+        with np.errstate(all="ignore"):
+            pd = np.linalg.eigvalsh(0.5 * (CB + np.swapaxes(CB, -1, -2)))[..., 0] > 0
+        C_fix = np.broadcast_to(C_fix, (*B_hat.shape[:-2], m, n))
+        return np.where(np.asarray(pd)[..., None, None], C_fix, C_pi)
     if settings.c_rule == "fixed":
         C = np.asarray(settings.C, dtype=float)
         if C.shape != (m, n):
             raise ISMSettingsError(
-                f"ism.C has shape {C.shape} but the subsystem needs (m, n) = ({m}, {n})"
+                f"ism.C has shape {C.shape} but the subsystem needs (m, n) = ({m}, {n}); "
+                f"give an (m, n) ism.C or choose ism.c_rule from {C_RULES} (auto and "
+                "pseudo_inverse fit any shape)"
             )
         return np.broadcast_to(C, (*B_hat.shape[:-2], m, n)).copy()
-    Bt = np.swapaxes(B_hat, -1, -2)
     if settings.c_rule == "pseudo_inverse":
         return np.linalg.solve(Bt @ B_hat, Bt)
     return Bt.copy()
@@ -266,7 +284,15 @@ def design_ism_batch(
     for r in np.flatnonzero(bad):
         status[r] = int(Status.ISM_FAILED)
         msgs[r] = f"lambda_min(sym(C_i B_i))={lam_min[r]:.3g} <= 0; {HINTS[Status.ISM_FAILED]}"
-    theta = (1.0 + settings.theta_margin) * bound
+    # eq. Theta; with no perturbation (Gamma_i = 0) Lemma 3 only needs Theta_i > 0: we take
+    # theta_margin * ||C B|| / lambda_min(sym C B) (the ratio of eq. Theta at Gamma_i =
+    # theta_margin), a small positive gain that holds sigma = 0 against rounding only
+    gb = np.asarray(gamma_bound, float)
+    with np.errstate(all="ignore"):
+        ratio = norm / lam_min
+    theta = np.where(
+        gb > 0, (1.0 + settings.theta_margin) * bound, settings.theta_margin * ratio
+    )
     return ISMBatch(
         status,
         msgs,

@@ -53,15 +53,47 @@ __all__ = [
     "design_iss_certificate",
     "FORMULATIONS",
     "OBJECTIVES",
+    "SPECTRAL_RULES",
+    "design_step",
+    "in_region",
 ]
 
 FORMULATIONS = ("eliminated", "literal")
 INTERFACES = ("cvxpy", "direct")
 OBJECTIVES = ("max_alpha1", "feasibility")
+SPECTRAL_RULES = ("auto", "always", "off")
 
 
 class ISSSettingsError(ValueError):
     """Invalid Theorem-2 settings."""
+
+
+#: the simulator's default step (conf/sim/default.yaml), used when the sim group gives none
+DEFAULT_SIM_DT = 1e-4
+
+
+def design_step(design: dict, sim: dict | None) -> float:
+    """The step ``h`` the design must suit: ``design.step``, else ``max(sim.dt, sim.control_period)``.
+
+    The designer learns it through its settings (``ISSSettings.step``), never from the plant.
+
+    Examples
+    --------
+    >>> design_step({}, {"dt": 1e-4, "control_period": 1e-3})
+    0.001
+    >>> design_step({"step": 0.01}, {"dt": 1e-4})
+    0.01
+    >>> design_step({}, None)  # no sim group: the simulator's default step
+    0.0001
+    """
+    explicit = design.get("step")
+    if explicit is not None:
+        return float(explicit)
+    sim = sim or {}
+    dt = sim.get("dt")
+    dt = DEFAULT_SIM_DT if dt is None else float(dt)
+    cp_ = sim.get("control_period")
+    return max(dt, float(cp_)) if cp_ is not None else dt
 
 
 @dataclass(frozen=True)
@@ -98,6 +130,30 @@ class ISSSettings:
         coordinates). ``max_alpha1`` alone leaves the skew part of the closed loop free; with
         ``m_i >= 2`` that gave gains of 1e4 and poles near ``-17 +- 3000j`` on a 3-state,
         2-input ring, which this bounds. ``design.interface=direct`` only; 0 is the paper's SDP.
+        An explicit override: the default path bounds the closed-loop spectrum instead
+        (``spectral_rule``), which also bounds ``K_1``.
+    step : float
+        The step ``h`` (s) at which the closed loop will run: ``max(sim.dt,
+        sim.control_period)``, given to the designer through its settings (never the plant);
+        0 = unknown (no spectral bound; the diagnostics are then NaN).
+    step_fraction : float
+        ``nu``: the fastest data-based closed-loop mode may reach ``|lambda| <= nu / h``.
+    spectral_rule : {"auto", "always", "off"}
+        Beyond the paper, for usable certificates. The nominal closed loop under ``u* = K_i
+        Z(x)`` is exactly linear, ``x' = F_1 x`` with ``F_1 = E G_1 = E Y P`` (the nonlinear
+        columns cancel, eq. ``lemma_closed``), so its fastest mode and the explicit-Euler
+        stability of the step are data-based numbers. ``auto``: solve the paper's SDP; where
+        ``max |lambda(F_1)| > nu / h``, solve it again with the LMI region
+        ``[[r Phi, q Phi + E Y], [(q Phi + E Y)', r Phi]] >= 0``, ``q = r = nu / (2 h)``
+        (every eigenvalue of ``F_1`` in the disk of centre ``-q`` and radius ``r``; linear in
+        ``Phi`` and ``Gamma``, so Theorem 2's LMIs stay exact and the certificate is the
+        paper's). A subsystem the region makes infeasible gets ``gain_excessive``. ``always``:
+        the region from the start; ``off``: the paper's SDP alone (diagnostics still reported).
+        Eliminated formulation only (the literal one is reported, not bounded).
+    data_bound : float
+        Data whose states exceed ``|x| <= data_bound`` are ``data_unbounded`` (the open loop
+        escaped during collection: finite but numerically useless data); Algorithm 1 then
+        collects again with shorter experiments and a smaller excitation.
     """
 
     formulation: str = "eliminated"
@@ -110,8 +166,30 @@ class ISSSettings:
     interface: str = "cvxpy"
     robust: bool = False
     gain_weight: float = 0.0
+    step: float = 0.0
+    step_fraction: float = 0.2
+    spectral_rule: str = "auto"
+    data_bound: float = 1e6
+
+    @property
+    def omega(self) -> float:
+        """Largest admissible ``|lambda(F_1)|`` (``nu / h``), ``inf`` when unbounded."""
+        if self.spectral_rule == "off" or not self.step > 0:
+            return float("inf")
+        return self.step_fraction / self.step
 
     def __post_init__(self) -> None:
+        if self.spectral_rule not in SPECTRAL_RULES:
+            raise ISSSettingsError(
+                f"design.spectral_rule={self.spectral_rule!r}; choose one of {SPECTRAL_RULES}"
+            )
+        if not (np.isfinite(self.step) and self.step >= 0):
+            raise ISSSettingsError(f"design.step must be >= 0 (s; 0 = unknown), got {self.step!r}")
+        if not (np.isfinite(self.step_fraction) and 0 < self.step_fraction <= 2):
+            raise ISSSettingsError(
+                f"design.step_fraction must be in (0, 2] (explicit Euler is stable for "
+                f"|1 + h lambda| < 1), got {self.step_fraction!r}"
+            )
         if not (np.isfinite(self.gain_weight) and self.gain_weight >= 0):
             raise ISSSettingsError(f"design.gain_weight must be >= 0, got {self.gain_weight!r}")
         if self.gain_weight > 0 and self.interface != "direct":
@@ -388,7 +466,8 @@ def check_data_batch(
     status = np.full(S, int(Status.CERTIFIED), np.int8)
     msgs = [""] * S
     nan = np.full(S, np.nan)
-    diag = {k: nan.copy() for k in ("cond_delta", "cond_delta_bar", "res_data", "res_data_bar")}
+    keys = ("cond_delta", "cond_delta_bar", "rank_delta", "rank_delta_bar", "res_data", "res_data_bar")
+    diag = {k: nan.copy() for k in keys}
 
     def fail(mask: np.ndarray, st: Status, text) -> None:
         for r in np.flatnonzero(mask & (status == int(Status.CERTIFIED))):
@@ -401,6 +480,22 @@ def check_data_batch(
         bad = ~np.isfinite(a).reshape(S, -1).all(axis=1)
         fail(bad, Status.DATA_INVALID, f"{name} contains NaN or inf; {HINTS[Status.DATA_INVALID]}")
         finite &= ~bad
+    with np.errstate(invalid="ignore"):
+        # the linear block of Z comes first: rows :n of Delta are the sampled states
+        n_ = E.shape[1]
+        big = np.fmax(
+            np.abs(np.where(finite[:, None, None], Delta[:, :n_], 0)).reshape(S, -1).max(axis=1),
+            np.abs(np.where(finite[:, None, None], Deltabar[:, :n_], 0)).reshape(S, -1).max(axis=1),
+        )
+    fail(
+        finite & (big > settings.data_bound),
+        Status.DATA_UNBOUNDED,
+        lambda r: (
+            f"the sampled states reach |x|={big[r]:.3g} > {settings.data_bound:g} (the open "
+            f"loop escaped during collection); {HINTS[Status.DATA_UNBOUNDED]}"
+        ),
+    )
+    finite &= ~(big > settings.data_bound)
     if T <= z:
         fail(
             np.ones(S, bool),
@@ -417,12 +512,12 @@ def check_data_batch(
         rows = a.shape[1]
         with np.errstate(divide="ignore", invalid="ignore"):
             cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
-        if name != "U":
-            diag["cond_delta" if name == "Delta" else "cond_delta_bar"] = np.where(
-                finite, cond, np.nan
-            )
         deficient = (sv[:, 0] == 0) | (sv[:, -1] <= settings.rank_tol * sv[:, 0])
         rank = (sv > settings.rank_tol * np.maximum(sv[:, :1], 1e-300)).sum(axis=1)
+        if name != "U":
+            suffix = "" if name == "Delta" else "_bar"
+            diag["cond_delta" + suffix] = np.where(finite, cond, np.nan)
+            diag["rank_delta" + suffix] = np.where(finite, rank, np.nan)
         fail(
             deficient & finite,
             Status.DATA_NOT_RICH,
@@ -523,6 +618,145 @@ def _nullspace_data(Delta: np.ndarray, E: np.ndarray, n: int):
     return Dpn, Nul, E @ Dpn, E @ Nul
 
 
+def in_region(lam: np.ndarray, omega: float, rtol: float = 1e-3) -> np.ndarray:
+    """Whether eigenvalues lie in the disk of centre ``-omega/2`` and radius ``omega/2``.
+
+    The LMI region of ``ISSSettings.spectral_rule``: ``|lambda| <= omega`` and, for the step
+    ``h = nu / omega``, ``|1 + h lambda| <= 1`` (explicit Euler stable; lightly damped fast
+    oscillations are outside). ``rtol`` relative to ``omega`` absorbs the solver's tolerance.
+
+    Examples
+    --------
+    >>> in_region(np.array([-1.0, -3 + 921j]), 2000.0)
+    array([ True, False])
+    """
+    return np.abs(np.asarray(lam) + 0.5 * omega) <= 0.5 * omega * (1 + rtol)
+
+
+def _resolve(rows, out, Gam, M1, M2s, nscale, kappa, mu, settings, *, n, m, Q, cond_cap, omega):
+    """Theorem 2 again for ``rows`` (cap ``cond_cap``, LMI region of ``omega`` if finite).
+
+    Rows solved are written into ``out`` / ``Gam`` as certified (pending verification);
+    returns the rows still unsolved and their solver labels.
+    """
+    gain = Q is not None
+    disk = np.isfinite(omega)
+    A_d, b_d = assemble_batch(
+        M1[rows],
+        M2s[rows],
+        kappa[rows],
+        mu[rows],
+        lmi_margin=settings.lmi_margin,
+        cond_cap=cond_cap,
+        objective=settings.objective,
+        Q1=Q[0][rows] if gain else None,
+        Q2=Q[1][rows] if gain else None,
+        disk=np.full(len(rows), omega) if disk else None,
+    )
+    left, labels = [], []
+    for j, r in enumerate(rows):
+        ts = time.perf_counter()
+        try:
+            status, Phi_r, Gam_r = solve_assembled(
+                A_d[j],
+                b_d[j],
+                n,
+                M2s.shape[2],
+                settings.objective,
+                settings.max_iter,
+                m=m if gain else 0,
+                gain_weight=settings.gain_weight if gain else 0.0,
+                disk=disk,
+            )
+        except (ValueError, ArithmeticError, RuntimeError) as exc:
+            status, Phi_r = f"solver error ({exc})", None
+        out.t_sdp[r] += time.perf_counter() - ts
+        tag = f"cap={cond_cap:g}" + (",region" if disk else "")
+        out.solver_status[r] = f"{out.solver_status[r]}+{tag}:{status}".lstrip("+")
+        if status in ("optimal", "optimal_inaccurate") and Phi_r is not None:
+            out.Phi[r] = 0.5 * (Phi_r + Phi_r.T)
+            Gam[r] = Gam_r / nscale[r][:, None]
+            out.status[r] = int(Status.CERTIFIED)
+            out.messages[r] = ""
+        else:
+            left.append(r)
+            labels.append(status)
+    return np.asarray(left, dtype=np.int64), labels
+
+
+def _closed_loop_modes(out, Gam, M1, M2, r) -> np.ndarray:
+    """Eigenvalues of the data-based ``F_1 = E Y P = (M1 Phi + M2 Gamma) Phi^-1``."""
+    with np.errstate(all="ignore"):
+        try:
+            F1 = (M1[r] @ out.Phi[r] + M2[r] @ Gam[r]) @ np.linalg.inv(out.Phi[r])
+            return np.linalg.eigvals(F1)
+        except np.linalg.LinAlgError:
+            return np.array([np.inf])
+
+
+#: factors on ``design.cond_cap`` tried where the capped SDP is infeasible (max_alpha1)
+CAP_RELAX = (1.0, 1e2, 1e4)
+
+
+def _usable_passes(out, Gam, M1, M2, M2s, nscale, kappa, mu, settings, *, n, m, Q, always):
+    """Beyond the paper's single solve: relax the cap on ``cond(Phi)``, then the LMI region.
+
+    1. ``max_alpha1`` caps ``cond(Phi)`` (``design.cond_cap``); where that makes the SDP
+       infeasible (long chains of integrators need ill-conditioned Lyapunov matrices), the cap
+       is raised by ``CAP_RELAX`` (Theorem 2 itself has no cap).
+    2. ``ISSSettings.spectral_rule``: where the closed loop leaves the region (or always), solve
+       again inside it, relaxing the cap likewise; rows the region makes infeasible get
+       ``gain_excessive``.
+    """
+    caps = [settings.cond_cap * f for f in CAP_RELAX] if settings.objective == "max_alpha1" else [
+        settings.cond_cap
+    ]
+    omega = settings.omega
+    spectral = np.isfinite(omega)
+    S = out.status.shape[0]
+    if not always:
+        rows = np.flatnonzero(out.status == int(Status.SDP_INFEASIBLE))
+        for cap in caps[1:]:
+            if rows.size == 0:
+                break
+            rows, _ = _resolve(
+                rows, out, Gam, M1, M2s, nscale, kappa, mu, settings, n=n, m=m, Q=Q,
+                cond_cap=cap, omega=np.inf,
+            )
+    if not spectral:
+        return
+    fast = np.full(S, np.nan)
+    need = list(range(S)) if always else []
+    if not always:
+        for r in np.flatnonzero(out.status == int(Status.CERTIFIED)):
+            lam = _closed_loop_modes(out, Gam, M1, M2, r)
+            fast[r] = np.abs(lam).max()
+            if not in_region(lam, omega).all():
+                need.append(r)
+    rows = np.asarray(need, dtype=np.int64)
+    labels: list[str] = []
+    for cap in caps:
+        if rows.size == 0:
+            return
+        rows, labels = _resolve(
+            rows, out, Gam, M1, M2s, nscale, kappa, mu, settings, n=n, m=m, Q=Q,
+            cond_cap=cap, omega=omega,
+        )
+    for r, status in zip(rows, labels, strict=True):
+        out.status[r] = int(Status.GAIN_EXCESSIVE)
+        seen = (
+            f"the paper's SDP gives a data-based closed loop F_1 with modes outside the disk "
+            f"|lambda + w/2| <= w/2 (fastest |lambda|={fast[r]:.3g} rad/s)"
+            if np.isfinite(fast[r])
+            else "design.spectral_rule=always"
+        )
+        out.messages[r] = (
+            f"{seen}, w = design.step_fraction / design.step = {settings.step_fraction:g} / "
+            f"{settings.step:g} s = {omega:.4g} rad/s, and the SDP with that region is {status} "
+            f"(cond(Phi) cap up to {caps[-1]:g}); {HINTS[Status.GAIN_EXCESSIVE]}"
+        )
+
+
 def solve_iss_batch(
     Delta: np.ndarray,
     E: np.ndarray,
@@ -600,7 +834,10 @@ def solve_iss_batch(
         )
     t_setup = (time.perf_counter() - t0) / S
     Gam = np.zeros((S, Nul.shape[2] if settings.formulation == "eliminated" else T - z, n))
-    for r in range(S):
+    omega = settings.omega
+    spectral = settings.formulation == "eliminated" and np.isfinite(omega)
+    always = spectral and settings.spectral_rule == "always"
+    for r in range(0 if always else S):
         ts = time.perf_counter()
         try:
             if settings.formulation == "literal":
@@ -642,6 +879,11 @@ def solve_iss_batch(
             Gam[r] = sol["Gamma"] / nscale[r][:, None]
         else:
             out.Y[r], out.G[r, :, n:] = sol["Y"], sol["G2"]
+    if settings.formulation == "eliminated":
+        _usable_passes(
+            out, Gam, M1, M2, M2s, nscale, kappa, mu, settings, n=n, m=m,
+            Q=(Q1, Q2) if gain else None, always=always,
+        )
     t1 = time.perf_counter()
     ok = out.status == int(Status.CERTIFIED)
     if settings.formulation == "eliminated":

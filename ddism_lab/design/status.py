@@ -21,6 +21,8 @@ class Status(IntEnum):
     WORKER_LOST = 8
     NOT_RUN = 9
     PRECISION_LIMITED = 10
+    GAIN_EXCESSIVE = 11
+    DATA_UNBOUNDED = 12
 
     @property
     def label(self) -> str:
@@ -46,4 +48,10 @@ HINTS = {
     Status.PRECISION_LIMITED: "the data's rounding, amplified by |G_i| and by Z(x) over the "
     "operating box ism.region, would push the sliding variable out of its band (Lemma 3); "
     "collect again (a longer data.T lowers |G_i|), use data.precision=extended, or lower ism.region",
+    Status.GAIN_EXCESSIVE: "no certificate keeps the closed loop slow enough for the simulation "
+    "step: collect again (new data), lower design.kappa, or run with a smaller sim.dt / "
+    "sim.control_period (or a larger design.step_fraction)",
+    Status.DATA_UNBOUNDED: "the open-loop data left the box data.state_bound (the plant escapes "
+    "during collection); Algorithm 1 collects again with a shorter horizon and a smaller "
+    "excitation; lower data.amplitude, data.x0_amplitude or data.tau",
 }
