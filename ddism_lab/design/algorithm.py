@@ -603,8 +603,12 @@ def design_summary(block: DesignBlock, reports: list[RoundReport]) -> dict:
     final = reports[-1].failures
     n_bad = int((~ok).sum())
     out["line"] = (
-        (f"{n_bad}/{len(block)} subsystem(s) not verified after {len(reports)} round(s) "
-         f"(last round: {final}); " if n_bad else "")
+        (
+            f"{n_bad}/{len(block)} subsystem(s) not verified after {len(reports)} round(s) "
+            f"(last round: {final}); "
+            if n_bad
+            else ""
+        )
         + f"first cause (round {first.round}): {label} x{first.failures[label]}, e.g. "
         f"subsystem {first.first[label]['subsystem']}: {msg}"
         + ("" if HINTS.get(st, "") in msg else f"; hint: {HINTS.get(st, '')}")

@@ -290,9 +290,7 @@ def design_ism_batch(
     gb = np.asarray(gamma_bound, float)
     with np.errstate(all="ignore"):
         ratio = norm / lam_min
-    theta = np.where(
-        gb > 0, (1.0 + settings.theta_margin) * bound, settings.theta_margin * ratio
-    )
+    theta = np.where(gb > 0, (1.0 + settings.theta_margin) * bound, settings.theta_margin * ratio)
     return ISMBatch(
         status,
         msgs,

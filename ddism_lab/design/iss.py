@@ -466,7 +466,14 @@ def check_data_batch(
     status = np.full(S, int(Status.CERTIFIED), np.int8)
     msgs = [""] * S
     nan = np.full(S, np.nan)
-    keys = ("cond_delta", "cond_delta_bar", "rank_delta", "rank_delta_bar", "res_data", "res_data_bar")
+    keys = (
+        "cond_delta",
+        "cond_delta_bar",
+        "rank_delta",
+        "rank_delta_bar",
+        "res_data",
+        "res_data_bar",
+    )
     diag = {k: nan.copy() for k in keys}
 
     def fail(mask: np.ndarray, st: Status, text) -> None:
@@ -708,9 +715,11 @@ def _usable_passes(out, Gam, M1, M2, M2s, nscale, kappa, mu, settings, *, n, m, 
        again inside it, relaxing the cap likewise; rows the region makes infeasible get
        ``gain_excessive``.
     """
-    caps = [settings.cond_cap * f for f in CAP_RELAX] if settings.objective == "max_alpha1" else [
-        settings.cond_cap
-    ]
+    caps = (
+        [settings.cond_cap * f for f in CAP_RELAX]
+        if settings.objective == "max_alpha1"
+        else [settings.cond_cap]
+    )
     omega = settings.omega
     spectral = np.isfinite(omega)
     S = out.status.shape[0]
@@ -720,8 +729,20 @@ def _usable_passes(out, Gam, M1, M2, M2s, nscale, kappa, mu, settings, *, n, m, 
             if rows.size == 0:
                 break
             rows, _ = _resolve(
-                rows, out, Gam, M1, M2s, nscale, kappa, mu, settings, n=n, m=m, Q=Q,
-                cond_cap=cap, omega=np.inf,
+                rows,
+                out,
+                Gam,
+                M1,
+                M2s,
+                nscale,
+                kappa,
+                mu,
+                settings,
+                n=n,
+                m=m,
+                Q=Q,
+                cond_cap=cap,
+                omega=np.inf,
             )
     if not spectral:
         return
@@ -739,8 +760,20 @@ def _usable_passes(out, Gam, M1, M2, M2s, nscale, kappa, mu, settings, *, n, m, 
         if rows.size == 0:
             return
         rows, labels = _resolve(
-            rows, out, Gam, M1, M2s, nscale, kappa, mu, settings, n=n, m=m, Q=Q,
-            cond_cap=cap, omega=omega,
+            rows,
+            out,
+            Gam,
+            M1,
+            M2s,
+            nscale,
+            kappa,
+            mu,
+            settings,
+            n=n,
+            m=m,
+            Q=Q,
+            cond_cap=cap,
+            omega=omega,
         )
     for r, status in zip(rows, labels, strict=True):
         out.status[r] = int(Status.GAIN_EXCESSIVE)
@@ -881,8 +914,19 @@ def solve_iss_batch(
             out.Y[r], out.G[r, :, n:] = sol["Y"], sol["G2"]
     if settings.formulation == "eliminated":
         _usable_passes(
-            out, Gam, M1, M2, M2s, nscale, kappa, mu, settings, n=n, m=m,
-            Q=(Q1, Q2) if gain else None, always=always,
+            out,
+            Gam,
+            M1,
+            M2,
+            M2s,
+            nscale,
+            kappa,
+            mu,
+            settings,
+            n=n,
+            m=m,
+            Q=(Q1, Q2) if gain else None,
+            always=always,
         )
     t1 = time.perf_counter()
     ok = out.status == int(Status.CERTIFIED)
