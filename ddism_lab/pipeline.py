@@ -16,7 +16,12 @@ import numpy as np
 from ddism_lab import __version__
 from ddism_lab.config import RunSettings, to_plain, validate_config
 from ddism_lab.data import collect_trajectories
-from ddism_lab.design.algorithm import DesignBlock, design_dataset, run_algorithm1
+from ddism_lab.design.algorithm import (
+    DesignBlock,
+    design_dataset,
+    design_summary,
+    run_algorithm1,
+)
 from ddism_lab.design.compose import NetworkCertificate, NetworkCLF, check_small_gain
 from ddism_lab.design.status import HINTS, Status
 from ddism_lab.design.verify import CHECKS
@@ -374,8 +379,15 @@ def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
         },
         "paper": settings.paper,
         "tuning": tuning,
+        "design": design_summary(block, reports),
         "sim": None,
     }
+    cause = metrics["design"]["first_cause"]
+    if cause and not cert.certified:
+        metrics["first_failure"] = (
+            f"{cause['status']} (round {cause['round']}, subsystem {cause['subsystem']}): "
+            f"{cause['message']}"
+        )
     table = design_table(block, cert)
     if out is not None:
         import pyarrow.parquet as pq

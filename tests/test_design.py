@@ -62,6 +62,7 @@ def test_formulations_and_interfaces_agree():
     }
     ref = blocks[("eliminated", "direct")]
     assert ref.ok.sum() >= 9  # the others are flagged, not wrong (Algorithm 1 recollects them)
+
     def at_cap(b):  # solved within design.cond_cap (not with the relaxed cap of CAP_RELAX)
         return b.ok & (b.scalars["alpha2"] / b.scalars["alpha1"] <= 100 * (1 + 1e-6))
 
@@ -214,6 +215,77 @@ def test_algorithm1_collects_again_with_longer_T():
     assert rounds[1]["T"] == 18 and rounds[1]["n_ok"] == res.metrics["N"]
     assert res.metrics["certified"]
     assert set(res.block.round) == {1}
+
+
+RIGID_BODY = [
+    "plant.name=rigid_body",
+    "plant.f=['-0.5*x2*x3','1.0*x1*x3','-0.4*x1*x2']",
+    "plant.B=[[1.0,0.0,0.0],[0.0,0.5,0.0],[0.0,0.0,0.8]]",
+    "plant.gamma=['0.5*sin(10*t)','0.5*cos(10*t)','0']",
+    "plant.gamma_bound=0.71",
+    "dictionary=polynomial",
+    "dictionary.degree=2",
+    "data.internal_input=zero",
+]
+SMALL = [
+    "experiment=smoke",
+    "topology.n_subsystems=3",
+    "topology.pattern=null",
+    "parallel=sequential",
+    "sim.enabled=false",
+]
+
+
+def test_invariant_set_collects_several_pairs_not_longer_T():
+    """Torque-free rigid body: the zero-input data keep an invariant (bar Delta rank 6 < 9 for
+    any T); Algorithm 1 stacks two experiment pairs at the same T and certifies."""
+    res = run(compose([*SMALL, *RIGID_BODY]))
+    r0, r1 = res.metrics["rounds"][:2]
+    assert r0["failures"] == {"data_not_rich": 3}
+    assert "Delta_bar has rank" in r0["first"]["data_not_rich"]["message"]
+    assert r0["plan"] == {"T": [r0["T"]], "experiments": [2], "excitation_scale": [1.0]}
+    assert r1["T"] == r0["T"] == 9 + 3  # T_min = z + m, unchanged
+    assert res.certificate.certified
+    np.testing.assert_array_equal(res.block.scalars["rank_delta_bar"], 9)
+    # the summary keeps round 0's cause although the network ends certified
+    summary = res.metrics["design"]
+    assert summary["failures_by_round"][0] == {"data_not_rich": 3}
+    assert summary["first_cause"]["status"] == "data_not_rich"
+
+
+def test_data_that_blow_up_get_a_smaller_excitation_and_shorter_experiments():
+    """x2' = x2**3 + ... escapes within the horizon from x0 = 3: data_invalid, then half the
+    excitation and twice the experiment pairs at the same T (not a longer T)."""
+    res = run(
+        compose(
+            [
+                *SMALL,
+                "plant.f=['x2','x2**3 + x1**2']",
+                "plant.B=[[0.0],[1.0]]",
+                "plant.gamma=['0']",
+                "plant.gamma_bound=0",
+                "dictionary=polynomial",
+                "dictionary.degree=3",
+            ]
+        )
+    )
+    r0 = res.metrics["rounds"][0]
+    bad = set(r0["failures"])
+    assert bad and bad <= {"data_invalid", "data_unbounded"}
+    assert r0["plan"]["experiments"] == [2] and r0["plan"]["excitation_scale"] == [0.5]
+    assert res.metrics["rounds"][1]["T"] == r0["T"]
+    assert res.certificate.certified
+
+
+def test_first_cause_named_when_not_certified():
+    """A network that fails: metrics name round 0's first cause with its hint."""
+    res = run(compose([*SMALL, "design.kappa=1e4", "design.max_rounds=2"]))
+    assert not res.certificate.certified
+    m = res.metrics
+    assert m["design"]["failures_by_round"] == [r["failures"] for r in m["rounds"]]
+    cause = m["design"]["first_cause"]
+    assert cause["round"] == 0 and cause["status"] in m["rounds"][0]["failures"]
+    assert cause["hint"] and cause["status"] in m["first_failure"]
 
 
 def test_T_starts_at_z_plus_m():

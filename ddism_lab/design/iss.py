@@ -525,12 +525,19 @@ def check_data_batch(
             suffix = "" if name == "Delta" else "_bar"
             diag["cond_delta" + suffix] = np.where(finite, cond, np.nan)
             diag["rank_delta" + suffix] = np.where(finite, rank, np.nan)
+        hint = HINTS[Status.DATA_NOT_RICH]
+        if name == "Delta_bar":  # a longer zero-input record rarely helps (invariant sets)
+            hint = (
+                "the zero-input trajectory may lie on an invariant set (rank-deficient whatever "
+                "T): Algorithm 1 collects several experiment pairs from new initial states "
+                "(data.experiments); or raise data.x0_amplitude"
+            )
         fail(
             deficient & finite,
             Status.DATA_NOT_RICH,
-            lambda r, name=name, rows=rows, rank=rank, cond=cond: (
+            lambda r, name=name, rows=rows, rank=rank, cond=cond, hint=hint: (
                 f"{name} has rank {rank[r]} < {rows} (not full row rank, cond={cond[r]:.3g}); "
-                f"{HINTS[Status.DATA_NOT_RICH]}"
+                f"{hint}"
             ),
         )
     # Lemma 1 consistency: E = [A B][Delta; U] and E_bar = A Delta_bar must hold for some A, B;
