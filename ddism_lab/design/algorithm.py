@@ -9,6 +9,7 @@ package never touches the plant.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -205,6 +206,10 @@ class DesignBlock:
         return int(sum(a.nbytes for a in arrs))
 
 
+#: factors on design.lmi_margin tried where only the LMI's re-check fails (see design_dataset)
+MARGIN_RETRY = (1e2, 1e4)
+
+
 def design_dataset(
     dataset,
     dictionary,
@@ -216,6 +221,12 @@ def design_dataset(
     t_data: float = 0.0,
 ) -> DesignBlock:
     """Steps 3-11 of Algorithm 1 for every subsystem of a shard; never raises per subsystem.
+
+    Where the a-posteriori check of eq. ``thm4`` alone fails (``lambda_max`` of the LMI with
+    the returned numbers >= 0: the strict margin ``design.lmi_margin`` was eaten by the rounding
+    of ``Y = Delta^+ [Phi; 0] + N Gamma``, which ``cond(Delta)`` amplifies), the same data are
+    designed again with the margin raised by :data:`MARGIN_RETRY` before Algorithm 1 is asked
+    to collect again; the certificate is still Theorem 2's, re-checked with the new numbers.
 
     Parameters
     ----------
@@ -235,6 +246,39 @@ def design_dataset(
     -------
     DesignBlock
     """
+    block = _design_dataset(dataset, dictionary, kappa, mu, settings, round_=round_, t_data=t_data)
+    kappa, mu = np.asarray(kappa, float), np.asarray(mu, float)
+    base = settings.iss.lmi_margin
+    for factor in MARGIN_RETRY:
+        lmi_only = (block.status == int(Status.VERIFICATION_FAILED)) & (
+            block.scalars["lmi_max_eig"] >= 0
+        )
+        for k in ("res_thm1", "res_thm2", "res_thm3"):
+            lmi_only &= block.scalars[k] <= settings.verify.eq_tol
+        rows = np.flatnonzero(lmi_only)
+        if rows.size == 0:
+            break
+        retry = dataclasses.replace(
+            settings, iss=dataclasses.replace(settings.iss, lmi_margin=base * factor)
+        )
+        sub = _design_dataset(
+            dataset.take(rows), dictionary, kappa[rows], mu[rows], retry, round_=round_
+        )
+        block.update(rows, sub)
+    return block
+
+
+def _design_dataset(
+    dataset,
+    dictionary,
+    kappa: np.ndarray,
+    mu: np.ndarray,
+    settings: DesignSettings,
+    *,
+    round_: int = 0,
+    t_data: float = 0.0,
+) -> DesignBlock:
+    """One pass of :func:`design_dataset` (no margin retry)."""
     S, n, m, T = dataset.n_subsystems, dataset.n_states, dataset.n_inputs, dataset.n_samples
     z = dictionary.n_features
     if dictionary.n_states != n:

@@ -755,7 +755,10 @@ def _usable_passes(out, Gam, M1, M2, M2s, nscale, kappa, mu, settings, *, n, m, 
         return
     fast = np.full(S, np.nan)
     need = list(range(S)) if always else []
+    first_failed = (out.status == int(Status.SDP_FAILED)) & (not always)
     if not always:
+        # the paper's SDP stalled (inaccurate): the region often conditions it, try it too
+        need += [int(r) for r in np.flatnonzero(first_failed)]
         for r in np.flatnonzero(out.status == int(Status.CERTIFIED)):
             lam = _closed_loop_modes(out, Gam, M1, M2, r)
             fast[r] = np.abs(lam).max()
@@ -783,6 +786,9 @@ def _usable_passes(out, Gam, M1, M2, M2s, nscale, kappa, mu, settings, *, n, m, 
             omega=omega,
         )
     for r, status in zip(rows, labels, strict=True):
+        if first_failed[r]:  # it was not certified before the region either
+            out.messages[r] += f" (and with the LMI region: {status})"
+            continue
         out.status[r] = int(Status.GAIN_EXCESSIVE)
         seen = (
             f"the paper's SDP gives a data-based closed loop F_1 with modes outside the disk "
