@@ -337,7 +337,7 @@ def _design_dataset(
     Dv, Ev = Delta[rows], E[rows]
     if extended:
         Dv, Ev = Delta_x[rows], E_x[rows]
-        G = refine_gains(Dv, Ev, G, n)
+        G = refine_gains(Dv, Ev, G, n, U=dataset.U[rows])
         Y = G[:, :, :n] @ iss.Phi[sel]  # G_1 = Y P
     block.P[rows] = iss.P[sel]
     # K = U G (proof of Theorem 2) and (X+ - D W) G, the data-based closed loop of eq.

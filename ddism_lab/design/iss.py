@@ -132,6 +132,12 @@ class ISSSettings:
         2-input ring, which this bounds. ``design.interface=direct`` only; 0 is the paper's SDP.
         An explicit override: the default path bounds the closed-loop spectrum instead
         (``spectral_rule``), which also bounds ``K_1``.
+    input_free_particular : bool
+        Eliminated formulation: write ``Y = Y_0(Phi) + N Gamma`` with the particular solution
+        of eq. ``thm3`` that uses no input (``U Y_0 = 0``) rather than the minimum-norm
+        ``Delta^+ [Phi; 0]``: a change of the free coordinates ``Gamma`` (same feasible set,
+        same certificate) that keeps the SDP's data at the plant's scale when ``cond(Delta)``
+        is large. ``False``: the minimum-norm solution.
     step : float
         The step ``h`` (s) at which the closed loop will run: ``max(sim.dt,
         sim.control_period)``, given to the designer through its settings (never the plant);
@@ -166,6 +172,7 @@ class ISSSettings:
     interface: str = "cvxpy"
     robust: bool = False
     gain_weight: float = 0.0
+    input_free_particular: bool = True
     step: float = 0.0
     step_fraction: float = 0.2
     spectral_rule: str = "auto"
@@ -376,7 +383,12 @@ def data_matrices(
 
 
 def refine_gains(
-    Delta: np.ndarray, E: np.ndarray, G: np.ndarray, n: int, iterations: int = 2
+    Delta: np.ndarray,
+    E: np.ndarray,
+    G: np.ndarray,
+    n: int,
+    iterations: int = 2,
+    U: np.ndarray | None = None,
 ) -> np.ndarray:
     """Iterative refinement of ``G = [G_1, G_2]`` in the precision of ``Delta`` and ``E``.
 
@@ -403,6 +415,11 @@ def refine_gains(
         States (the linear block of ``Z``).
     iterations : int
         Refinement steps (two reach the data's rounding).
+    U : ndarray, shape (S, m, T), optional
+        Inputs. Given, the ``G_1`` corrections solve ``[Delta; U] d = [R; 0]``: they leave
+        ``K_1 = U G_1`` unchanged and move the closed loop ``E G_1`` by only ``A R`` (``R`` the
+        residual), whereas the minimum-norm ``Delta^+ R`` moves it by ``E Delta^+ R``, which
+        ``cond(Delta)`` can make larger than the LMI's margin.
 
     Returns
     -------
@@ -417,7 +434,11 @@ def refine_gains(
     A64 = A.astype(float)
     scale = 1.0 / np.maximum(np.linalg.norm(A64, axis=2, keepdims=True), 1e-300)
     pinvA = np.linalg.pinv(A64 * scale, rcond=1e-15)  # (S, T, z + n): G_2 columns
-    pinvD = np.linalg.pinv(A64[:, :z], rcond=1e-15)  # (S, T, z): G_1 columns (E G_1 is free)
+    if U is None:
+        pinvD = np.linalg.pinv(A64[:, :z], rcond=1e-15)  # (S, T, z): G_1 columns
+    else:
+        DU = np.concatenate([A64[:, :z], np.asarray(U, float)], axis=1)  # (S, z + m, T)
+        pinvD = np.linalg.pinv(DU, rcond=1e-15)[:, :, :z]  # [Delta; U] d = [R; 0]
     J2 = np.zeros((z + n, z - n), dt)
     J2[n:z] = np.eye(z - n)
     J1 = np.zeros((z, n), dt)
@@ -849,6 +870,15 @@ def solve_iss_batch(
             _, _, Vt2 = np.linalg.svd(M2, full_matrices=False)
             Vm = np.swapaxes(Vt2[:, :m], 1, 2)  # (S, r, m)
             Nul, M2 = Nul @ Vm, M2 @ Vm
+        if settings.input_free_particular:
+            # change of variables (same feasible set): the particular solution of eq. thm3 with
+            # no input, U Y_0 = 0, i.e. Y_0 = (I - N (U N)^+ U) Delta^+ [Phi; 0]. Then M1 = E Y_0
+            # Phi^-1 is the open loop's linear block (A_lin for noise-free data) instead of
+            # E Delta^+[:, :n], which carries U Delta^+ and is huge when cond(Delta) is: the
+            # conic solver then works on data of the plant's own scale
+            UN = U @ Nul
+            Dpn = Dpn - Nul @ (np.linalg.pinv(UN, rcond=1e-12) @ (U @ Dpn))
+            M1 = E @ Dpn
         # unit columns for E N: Gamma is rescaled back (better conditioned SDP when the input
         # nearly lies in the row space of Delta)
         nscale = np.maximum(np.linalg.norm(M2, axis=1), 1e-300)  # (S, r)
