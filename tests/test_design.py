@@ -226,6 +226,7 @@ RIGID_BODY = [
     "dictionary=polynomial",
     "dictionary.degree=2",
     "data.internal_input=zero",
+    "data.T=12",  # = z + m: one experiment pair in round 0
 ]
 SMALL = [
     "experiment=smoke",

@@ -494,7 +494,9 @@ def run_algorithm1(
     compose : callable ``(block) -> NetworkCertificate``
         Theorem 3 on the full block.
     T0 : int
-        Samples in round 0 (at least ``settings.T_min``).
+        Samples in round 0 (``data.T``). Where ``settings.T_min`` is larger, round 0 takes
+        ``T_min`` samples from ``ceil(T_min / T0)`` experiment pairs, so no experiment is
+        longer than the configured horizon.
     settings : DesignSettings
     log : callable, optional
         Receives one line per round (and the first cause when the network is not certified).
@@ -521,8 +523,12 @@ def run_algorithm1(
     reports: list[RoundReport] = []
     block: DesignBlock | None = None
     todo = np.arange(n_subsystems, dtype=np.int64)
-    T_next = np.full(n_subsystems, max(int(T0), int(settings.T_min)), np.int64)
-    k_next = np.ones(n_subsystems, np.int64)
+    T_start = max(int(T0), int(settings.T_min))
+    T_next = np.full(n_subsystems, T_start, np.int64)
+    # T_min raises the number of samples, not the horizon: the samples beyond data.T come
+    # from further experiment pairs of (at most) data.T samples each (data.experiments)
+    k0 = min(-(-T_start // max(int(T0), 1)), settings.max_experiments)
+    k_next = np.full(n_subsystems, k0, np.int64)
     a_next = np.ones(n_subsystems)
     cert = None
     for rnd in range(max(1, settings.max_rounds)):
