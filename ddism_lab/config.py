@@ -154,7 +154,7 @@ class DesignConf:
 class ISMConf:
     """Schema of the ``ism`` group (Lemmas 1 and 3)."""
 
-    c_rule: str = "fixed"
+    c_rule: str = "auto"
     C: Any = None  # m x n matrix (list of rows); shape checked by validate_config
     theta_margin: float = 0.005
     boundary_layer: float = 0.0
@@ -524,7 +524,7 @@ def validate_config(cfg: Any) -> RunSettings:
         if "C" in ism:  # absent: ISMSettings' default (the paper's [1 1])
             ism_kw["C"] = None if C is None else tuple(tuple(float(v) for v in row) for row in C)
         ism_s = ISMSettings(
-            c_rule=str(ism.get("c_rule", "fixed")),
+            c_rule=str(ism.get("c_rule", "auto")),
             theta_margin=_num(ism, "theta_margin", "ism", positive=True, default=0.005),
             boundary_layer=_num(ism, "boundary_layer", "ism", minimum=0, default=0.0),
             b_estimator=str(ism.get("b_estimator", "lemma")),
@@ -540,12 +540,13 @@ def validate_config(cfg: Any) -> RunSettings:
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"bad value in the config: {exc}") from None
     ism_s = _portable_region(data_s, ism_s)
-    if ism_s.c_rule == "fixed" and ism_s.C is not None:
+    if ism_s.c_rule in ("fixed", "auto") and ism_s.C is not None:
         shape = (len(ism_s.C), *{len(row) for row in ism_s.C})
         if shape != (plant.n_inputs, plant.n_states):
             raise ConfigError(
                 f"ism.C has shape {shape}; it must be (m, n) = ({plant.n_inputs}, "
-                f"{plant.n_states}) for plant.B"
+                f"{plant.n_states}) for plant.B, or leave ism.C=null with ism.c_rule=auto "
+                f"(ism.c_rule: auto, fixed, pseudo_inverse or transpose)"
             )
     design_s = DesignSettings(
         iss=iss,
@@ -562,6 +563,15 @@ def validate_config(cfg: Any) -> RunSettings:
             else _num(design, "T_min", "design", integer=True, minimum=2)
         ),
     )
+    if data_s.T < design_s.T_min:
+        log.info(
+            "data.T=%d < design.T_min=%d (z_i + m_i: Lemma 1 needs [Delta; U] of full row "
+            "rank): round 0 takes T=%d samples from experiment pairs of at most %d samples",
+            data_s.T,
+            design_s.T_min,
+            design_s.T_min,
+            data_s.T,
+        )
     _check_rank_condition(
         max(data_s.T, design_s.T_min), n_features, dict(cfg["dictionary"]), design_s
     )

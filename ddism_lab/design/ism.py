@@ -55,8 +55,9 @@ class ISMSettings:
         ``fixed`` uses ``C`` as given (the paper's ``[1 1]``); ``pseudo_inverse`` uses
         ``C = (B'B)^-1 B'`` of the estimate (``C B = I``); ``transpose`` uses ``C = B'``.
         ``auto`` (the default) fits any ``n_i`` and ``m_i``: ``C`` as given where it has the
-        subsystem's shape ``(m, n)`` and ``C B_i`` is positive definite (the paper's ``[1 1]``
-        for its 2-state, single-input subsystem), else the data-based ``pseudo_inverse``.
+        subsystem's shape ``(m, n)`` and ``C B_i`` is positive definite (with ``C`` unset, the
+        paper's ``[1 1]`` for a 2-state, single-input subsystem), else the data-based
+        ``pseudo_inverse``. The config refuses an explicit ``ism.C`` of the wrong shape.
     C : list of list of float or None
         The fixed ``C_i`` (m x n).
     theta_margin : float
@@ -172,6 +173,8 @@ def choose_C(B_hat: np.ndarray, settings: ISMSettings) -> np.ndarray:
     Bt = np.swapaxes(B_hat, -1, -2)
     if settings.c_rule == "auto":
         C_fix = None if settings.C is None else np.asarray(settings.C, dtype=float)
+        if C_fix is None and (m, n) == (1, 2):
+            C_fix = np.ones((1, 2))  # the paper's C_i = [1 1]
         C_pi = np.linalg.solve(Bt @ B_hat, Bt)
         if C_fix is None or C_fix.shape != (m, n):
             return C_pi
