@@ -67,7 +67,10 @@ def one(seed: int, args) -> dict:
         lam = np.linalg.eigvals(g.A[None] + g.B[None] @ b.K[:, :, :n])
         out["true_euler_margin"] = float(1 - np.abs(1 + 1e-4 * lam).max())
     sims = (m.get("sim") or {}).get("scenarios") or {}
-    out["sim"] = {k: v.get("status") for k, v in sims.items()}
+    out["sim"] = {
+        k: v.get("status") + ("" if v.get("status") == "ok" else f" ({v.get('message', '')})")
+        for k, v in sims.items()
+    }
     out["diverged"] = any(
         v.get("diverged") or not np.isfinite(v.get("final_norm_inf", np.nan)) for v in sims.values()
     )
@@ -93,7 +96,7 @@ def main() -> None:
     for k in range(args.plants):
         r = one(args.seed + k, args)
         rows.append(r)
-        if not r["certified"] or r["diverged"]:
+        if not r["certified"] or r["diverged"] or set(r["sim"].values()) - {"ok"}:
             print(
                 f"  seed {r['seed']} n={r['n']} m={r['m']}: certified={r['certified']} "
                 f"diverged={r['diverged']} failures={r['failures']} sim={r['sim']}"

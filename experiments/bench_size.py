@@ -1,0 +1,208 @@
+"""Size benchmark (issue 19): design time and certified fraction for n = 2 .. 10 states.
+
+Three plant families with the full degree-2 polynomial dictionary (z = n + n(n+1)/2, up to 65
+at n = 10), each run through ``compose`` + ``pipeline.run`` with the defaults on a small ring
+(design only, in-process so the per-subsystem time is the design's own):
+
+``chain``
+    a chain of integrators ``x_k' = x_{k+1}`` whose two last (actuated, m = 2) rows carry
+    quadratic terms;
+``oscillators``
+    n/2 coupled oscillators ``q_k'' = -q_k + q_k p_k + 0.5 q_{k+1}``, each actuated (m = n/2),
+    the dictionary extended by ``sin(q_k)`` (extraneous);
+``random``
+    :func:`ddism_lab.generator.random_plant` with ``n`` fixed (m random in 1..n), its own
+    dictionary plus the degree-2 polynomial terms.
+
+Beside them, the naive baseline a user would write from the paper (a fresh cvxpy Problem per
+subsystem, literal formulation, Clarabel) on the chain's data at the same sizes.
+
+Usage::
+
+    OPENBLAS_NUM_THREADS=1 python experiments/bench_size.py            # n = 2, 4, 6, 8, 10
+    OPENBLAS_NUM_THREADS=1 python experiments/bench_size.py --sizes 2 6 --N 20
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: no BLAS thread contention
+
+import argparse  # noqa: E402
+import logging  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from ddism_lab.config import compose  # noqa: E402
+from ddism_lab.pipeline import run  # noqa: E402
+
+
+def _mat(rows) -> str:
+    return "[" + ",".join("[" + ",".join(repr(float(v)) for v in r) + "]" for r in rows) + "]"
+
+
+def _list(items) -> str:
+    return "[" + ",".join("'" + s + "'" for s in items) + "]"
+
+
+def family(name: str, n: int, seed: int = 0) -> list[str]:
+    """Hydra overrides of a plant family at size ``n``."""
+    poly = ["dictionary=polynomial", "dictionary.degree=2"]
+    if name == "chain":
+        m = min(2, n)
+        f = [f"x{k + 2}" for k in range(n - 2)]
+        f += [f"x{n} + x1*x2", f"-x{n - 1} + x1**2 + x{n}**2"] if n > 1 else []
+        B = [[0.0] * m for _ in range(n - m)] + np.eye(m).tolist()
+        gamma = ["0.5*sin(10*t)"] + ["0"] * (m - 1)
+        return [
+            f"plant.f={_list(f)}",
+            f"plant.B={_mat(B)}",
+            f"plant.gamma={_list(gamma)}",
+            "plant.gamma_bound=0.5",
+            *poly,
+        ]
+    if name == "oscillators":
+        k = n // 2
+        f = []
+        for j in range(k):
+            q, p = f"x{2 * j + 1}", f"x{2 * j + 2}"
+            nxt = f" + 0.5*x{2 * j + 3}" if j + 1 < k else ""
+            f += [p, f"-{q} + {q}*{p}{nxt}"]
+        B = np.zeros((n, k))
+        for j in range(k):
+            B[2 * j + 1, j] = 1.0
+        extra = [f"sin(x{2 * j + 1})" for j in range(k)]
+        return [
+            f"plant.f={_list(f)}",
+            f"plant.B={_mat(B)}",
+            f"plant.gamma={_list(['0.5*sin(10*t)'] + ['0'] * (k - 1))}",
+            "plant.gamma_bound=0.5",
+            *poly,
+            f"+dictionary.extra_terms={_list(extra)}",
+        ]
+    from ddism_lab.generator import random_plant
+
+    g = random_plant(seed, n_range=(n, n))
+    ov = [o for o in g.overrides() if not o.startswith("dictionary")]
+    extra = [t for t in g.dictionary["terms"]]
+    return [*ov, *poly, f"+dictionary.extra_terms={_list(extra)}"]
+
+
+def one(name: str, n: int, N: int) -> dict:
+    ov = [
+        "experiment=smoke",
+        f"topology.n_subsystems={N}",
+        "topology.pattern=null",
+        "parallel=sequential",
+        "logger=none",
+        "sim.enabled=false",
+        *family(name, n, seed=100 + n),
+    ]
+    cfg = compose(ov)
+    t0 = time.perf_counter()
+    res = run(cfg)
+    wall = time.perf_counter() - t0
+    m = res.metrics
+    sdp = res.block.timings["sdp"]
+    return {
+        "family": name,
+        "n": n,
+        "m": m["n_inputs"],
+        "z": m["z"],
+        "T": m["rounds"][0]["T"],
+        "N": N,
+        "certified": m["certified"],
+        "frac": m["n_certified"] / N,
+        "first": m["rounds"][0]["n_ok"] / N,
+        "rounds": len(m["rounds"]),
+        "rt_ms": 1e3 * m["rt_s_per_subsystem"],
+        "sdp_ms": 1e3 * float(np.mean(sdp)),
+        "wall_s": wall,
+        "failures": [r["failures"] for r in m["rounds"] if r["failures"]],
+    }
+
+
+def naive(n: int, n_sample: int) -> dict:
+    """Fresh cvxpy Problem per subsystem (literal Theorem 2), on the chain family's data."""
+    import cvxpy as cp
+
+    from ddism_lab.config import validate_config
+    from ddism_lab.data import collect_trajectories
+    from ddism_lab.network import build_network
+    from ddism_lab.plant import Plant
+
+    s = validate_config(
+        compose(["experiment=smoke", "topology.pattern=null", "sim.enabled=false", *family("chain", n)])
+    )
+    net = build_network(s.plant, s.dictionary, s.topology)
+    z = net.dictionary.n_features
+    m = net.plant.n_inputs
+    T = z + m
+    import dataclasses
+
+    data = dataclasses.replace(s.data, T=T, experiments=-(-T // s.data.T))
+    times, ok = [], 0
+    for i in range(n_sample):
+        t0 = time.perf_counter()
+        D, Dn = net.coupling_for(np.array([i]))
+        ds = collect_trajectories(Plant(net.plant), data, np.array([i]), D, Dn, seed=0)
+        X = ds.X[0]
+        Delta = net.dictionary.transform(X.T).T
+        E = ds.Xdot[0] - ds.DW()[0]
+        G2 = cp.Variable((T, z - n))
+        Y = cp.Variable((T, n))
+        Phi = cp.Variable((n, n), symmetric=True)
+        J = np.vstack([np.zeros((n, z - n)), np.eye(z - n)])
+        cons = [
+            E @ G2 == 0,
+            Delta @ G2 == J,
+            Delta @ Y == cp.vstack([Phi, np.zeros((z - n, n))]),
+            E @ Y + (E @ Y).T + np.eye(n) + Phi << -1e-6 * np.eye(n),
+            Phi >> 1e-6 * np.eye(n),
+        ]
+        prob = cp.Problem(cp.Minimize(0), cons)
+        try:
+            prob.solve(solver=cp.CLARABEL)
+            ok += prob.status == cp.OPTIMAL
+        except cp.error.SolverError:
+            pass
+        times.append(time.perf_counter() - t0)
+    return {"n": n, "z": z, "naive_ms": 1e3 * float(np.mean(times)), "naive_ok": ok / n_sample}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[2, 4, 6, 8, 10])
+    ap.add_argument("--N", type=int, default=10, help="subsystems per case")
+    ap.add_argument("--families", nargs="+", default=["chain", "oscillators", "random"])
+    ap.add_argument("--naive", type=int, default=3, help="subsystems of the naive baseline")
+    args = ap.parse_args()
+    logging.getLogger("ddism_lab").setLevel(logging.ERROR)
+    print(
+        f"{'family':12s} {'n':>3s} {'m':>3s} {'z':>3s} {'T':>4s} {'cert':>5s} {'first':>6s} "
+        f"{'rounds':>6s} {'RT ms':>8s} {'SDP ms':>8s}  failures"
+    )
+    for n in args.sizes:
+        for fam in args.families:
+            if fam == "oscillators" and n % 2:
+                continue
+            r = one(fam, n, args.N)
+            print(
+                f"{r['family']:12s} {r['n']:3d} {r['m']:3d} {r['z']:3d} {r['T']:4d} "
+                f"{r['frac']:5.0%} {r['first']:6.0%} {r['rounds']:6d} {r['rt_ms']:8.2f} "
+                f"{r['sdp_ms']:8.2f}  {r['failures']}",
+                flush=True,
+            )
+        if args.naive:
+            b = naive(n, args.naive)
+            print(
+                f"{'naive cvxpy':12s} {n:3d} {'':3s} {b['z']:3d} {'':4s} {b['naive_ok']:5.0%} "
+                f"{'':6s} {'':6s} {b['naive_ms']:8.2f}",
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main()
