@@ -267,8 +267,13 @@ def solve_assembled(
 ) -> tuple[str, np.ndarray | None, np.ndarray | None]:
     """Solve one assembled problem; returns ``(status, Phi, Gamma)``."""
     st = _structure(n, r, objective, m, disk)
-    Acsc = st["Acsc"]
-    Acsc.data[:] = A.ravel(order="F")
+    if n >= 4:
+        # bigger subsystems: drop the structural zeros (half of A), so Clarabel factors a
+        # sparser KKT system (n <= 3 keeps the preallocated dense pattern: cheaper to fill)
+        Acsc = sp.csc_matrix(A)
+    else:
+        Acsc = st["Acsc"]
+        Acsc.data[:] = A.ravel(order="F")
     q = st["q"]
     if m:
         q = q.copy()
