@@ -125,7 +125,7 @@ def main() -> None:
     print(f"diverged simulations:          {sum(r['diverged'] for r in rows)} of {P}")
     print(
         f"scenario statuses:             "
-        f"{dict(collections.Counter(s for r in rows for s in r['sim'].values()))}"
+        f"{dict(collections.Counter(s.split(' (')[0] for r in rows for s in r['sim'].values()))}"
     )
     print(f"failures by status (subsystem-rounds, all rounds): {dict(by_status)}")
     print(f"first cause per plant that needed a second round:  {dict(first_cause)}")
