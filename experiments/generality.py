@@ -10,7 +10,7 @@ true cancellation error (from the plant) and the gain / spectrum extremes.
 Run::
 
     python experiments/generality.py --plants 200          # about 2-4 min on 2 loaded cores
-    python experiments/generality.py --plants 50 --spectral-rule off   # the baseline
+    python experiments/generality.py --plants 200 --baseline 50   # + 50 with the paper's SDP alone
 """
 
 from __future__ import annotations
@@ -88,19 +88,35 @@ def main() -> None:
     ap.add_argument("--N", type=int, default=3, help="ring size")
     ap.add_argument("--horizon", type=float, default=0.02, help="s per scenario")
     ap.add_argument("--engine", default="numpy", help="sim.engine (numpy: no compile per plant)")
-    ap.add_argument("--spectral-rule", default="auto", help="design.spectral_rule (off = baseline)")
+    ap.add_argument("--spectral-rule", default="auto", help="design.spectral_rule")
+    ap.add_argument(
+        "--baseline",
+        type=int,
+        default=0,
+        help="also run the first K plants with design.spectral_rule=off (the paper's SDP alone)",
+    )
     args = ap.parse_args()
     logging.getLogger("ddism_lab").setLevel(logging.ERROR)
-    t0 = time.perf_counter()
-    rows = []
-    for k in range(args.plants):
-        r = one(args.seed + k, args)
-        rows.append(r)
-        if not r["certified"] or r["diverged"] or set(r["sim"].values()) - {"ok"}:
-            print(
-                f"  seed {r['seed']} n={r['n']} m={r['m']}: certified={r['certified']} "
-                f"diverged={r['diverged']} failures={r['failures']} sim={r['sim']}"
-            )
+    runs = [(args.spectral_rule, args.plants)]
+    if args.baseline:
+        runs.append(("off", args.baseline))
+    for rule, count in runs:
+        args.spectral_rule = rule
+        t0 = time.perf_counter()
+        rows = []
+        for k in range(count):
+            r = one(args.seed + k, args)
+            rows.append(r)
+            if not r["certified"] or r["diverged"] or set(r["sim"].values()) - {"ok"}:
+                print(
+                    f"  seed {r['seed']} n={r['n']} m={r['m']}: certified={r['certified']} "
+                    f"diverged={r['diverged']} failures={r['failures']} sim={r['sim']}"
+                )
+        summarise(rows, args, time.perf_counter() - t0)
+
+
+def summarise(rows: list[dict], args, wall: float) -> None:
+    """Print the figures of one set of plants."""
     P = len(rows)
     cert = [r for r in rows if r["certified"]]
     by_status: collections.Counter = collections.Counter()
@@ -113,7 +129,7 @@ def main() -> None:
             first_cause[max(first, key=first.get)] += 1
     print(
         f"plants: {P} (seeds {args.seed}..{args.seed + P - 1}), ring N={args.N}, "
-        f"design.spectral_rule={args.spectral_rule}, {time.perf_counter() - t0:.0f} s"
+        f"design.spectral_rule={args.spectral_rule}, {wall:.0f} s"
     )
     print(
         f"  n: {dict(sorted(collections.Counter(r['n'] for r in rows).items()))}, "
