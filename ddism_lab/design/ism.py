@@ -64,7 +64,9 @@ class ISMSettings:
         Relative margin over the bound of eq. ``Theta`` (0.005 gives the paper's 20.1 for 20).
         A plant without perturbation (``gamma_bound = 0``) needs only ``Theta_i > 0`` (Lemma 3:
         ``sigma' sigma_dot <= -Theta_i lambda_min(sym C_i B_i) |sigma|``); it gets ``Theta_i =
-        theta_margin ||C_i B_i|| / lambda_min(sym C_i B_i)``.
+        ||C_i B_i|| / lambda_min(sym C_i B_i)`` (eq. ``Theta``'s gain for a unit bound: a tiny
+        ``Theta_i`` would make the sampled loop's band ``h |C_i B_i| Theta_i`` as small as the
+        rounding of ``sigma``).
     boundary_layer : float
         Width of the optional boundary layer (0 = the paper's discontinuous law).
     b_estimator : {"lemma", "joint"}
@@ -288,12 +290,12 @@ def design_ism_batch(
         status[r] = int(Status.ISM_FAILED)
         msgs[r] = f"lambda_min(sym(C_i B_i))={lam_min[r]:.3g} <= 0; {HINTS[Status.ISM_FAILED]}"
     # eq. Theta; with no perturbation (Gamma_i = 0) Lemma 3 only needs Theta_i > 0: we take
-    # theta_margin * ||C B|| / lambda_min(sym C B) (the ratio of eq. Theta at Gamma_i =
-    # theta_margin), a small positive gain that holds sigma = 0 against rounding only
+    # ||C B|| / lambda_min(sym C B), eq. Theta's gain for a unit bound, so that the sampled
+    # loop's band h |C B| Theta_i stays far above the rounding of sigma = C x + zeta
     gb = np.asarray(gamma_bound, float)
     with np.errstate(all="ignore"):
         ratio = norm / lam_min
-    theta = np.where(gb > 0, (1.0 + settings.theta_margin) * bound, settings.theta_margin * ratio)
+    theta = np.where(gb > 0, (1.0 + settings.theta_margin) * bound, ratio)
     return ISMBatch(
         status,
         msgs,
