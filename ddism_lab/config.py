@@ -205,6 +205,7 @@ class RootConf:
     ism: ISMConf = field(default_factory=ISMConf)
     sim: Any = None
     logger: Any = None
+    checks: Any = None  # a-posteriori guarantee checks (ddism_lab.checks validates the keys)
     parallel: ParallelConf = field(default_factory=ParallelConf)
     paths: PathsConf = field(default_factory=PathsConf)
     # heterogeneous networks (beyond the paper, ddism_lab.mixed): a list of subsystem classes,
@@ -470,6 +471,12 @@ def validate_config(cfg: Any) -> RunSettings:
     except (PlantError, DictionaryError, ExpressionError) as exc:
         raise ConfigError(str(exc)) from None
     _check_topology(topo, plant.n_states)
+    try:  # the a-posteriori checks (ddism_lab.checks), validated before any work
+        from ddism_lab.checks import CheckSettings
+
+        CheckSettings.from_config(cfg.get("checks"))
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     try:
         dd = _DATA_DEFAULTS  # the defaults of CollectionSettings (one source)
         data_s = CollectionSettings(
@@ -500,6 +507,13 @@ def validate_config(cfg: Any) -> RunSettings:
             experiments=_num(
                 data, "experiments", "data", integer=True, minimum=1, default=dd["experiments"]
             ),
+            tv_weight=data.get("tv_weight", dd["tv_weight"]),
+            tv_noise=data.get("tv_noise", dd["tv_noise"]),
+            source=str(data.get("source", dd["source"])),
+            path=data.get("path", dd["path"]),
+            x0_tol=_num(data, "x0_tol", "data", minimum=0, default=dd["x0_tol"]),
+            export=bool(data.get("export", dd["export"])),
+            mcap=data.get("mcap", dd["mcap"]),
         )
         for key, known in (("formulation", FORMULATIONS), ("objective", OBJECTIVES)):
             if key in design and design[key] not in known:
@@ -572,9 +586,10 @@ def validate_config(cfg: Any) -> RunSettings:
             design_s.T_min,
             data_s.T,
         )
-    _check_rank_condition(
-        max(data_s.T, design_s.T_min), n_features, dict(cfg["dictionary"]), design_s
-    )
+    if data_s.source == "plant":  # recorded data: T comes from the file (checked per subsystem)
+        _check_rank_condition(
+            max(data_s.T, design_s.T_min), n_features, dict(cfg["dictionary"]), design_s
+        )
     kappa = _num(design, "kappa", "design", positive=True)
     mu = _num(design, "mu", "design", positive=True)
     backend = str(par.get("backend", "loky"))

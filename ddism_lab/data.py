@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -31,7 +32,7 @@ __all__ = [
 ]
 
 EXCITATIONS = ("uniform", "prbs", "multisine")
-DERIVATIVES = ("exact", "forward", "central", "savgol")
+DERIVATIVES = ("exact", "forward", "central", "savgol", "tv")
 PRECISIONS = ("auto", "extended", "float64")
 #: True where ``np.longdouble`` carries more digits than float64 (x86-64 Linux: 64-bit mantissa)
 HAS_EXTENDED = bool(np.finfo(np.longdouble).eps < 1e-18)
@@ -62,10 +63,12 @@ class CollectionSettings:
         Internal input injected during collection.
     internal_amplitude : float
         Amplitude of the random internal input.
-    derivative : {"exact", "forward", "central", "savgol"}
+    derivative : {"exact", "forward", "central", "savgol", "tv"}
         Exact derivative samples (the paper's noise-free case) or estimates from the sampled
         states (Remark 2): forward differences (consistent with the zero-order-held input over
-        each interval), central differences, or a Savitzky-Golay smoothing differentiator.
+        each interval), central differences, a Savitzky-Golay smoothing differentiator, or
+        total-variation regularised differentiation (:mod:`ddism_lab.derivatives`; weight from
+        the discrepancy principle, or ``tv_weight``).
         Central and Savitzky-Golay estimates straddle the input's switching instants, so with a
         held input they carry an O(1) bias at each switch; they pay off with noisy states.
     substeps : int
@@ -77,6 +80,12 @@ class CollectionSettings:
         the derivative samples when ``derivative="exact"``); 0 is the paper's noise-free case.
     savgol_window, savgol_order : int
         Window length (odd) and polynomial order of the Savitzky-Golay differentiator.
+    tv_weight : float or None
+        ``derivative="tv"``: fixed weight ``lambda`` of ``TV(x')``; None chooses it from the
+        data by the discrepancy principle (:mod:`ddism_lab.derivatives`).
+    tv_noise : float or None
+        ``derivative="tv"``: known noise standard deviation of the sampled states for the
+        discrepancy principle; None estimates it from the samples.
     precision : {"auto", "extended", "float64"}
         Arithmetic of the exact derivative samples ``X^+ = f(X) + B U + D W``. The states are
         float64 samples; ``extended`` evaluates ``X^+`` at them in ``np.longdouble`` (about
@@ -98,6 +107,19 @@ class CollectionSettings:
         cannot: a zero-input trajectory on an invariant set (a torque-free rigid body keeps two
         invariants, so ``bar Delta_i`` is rank-deficient whatever ``T``) or an open loop that
         escapes over a long horizon. Algorithm 1 raises it by itself when it sees either case.
+    source : {"plant", "recorded"}
+        ``plant`` collects by simulating the plant group (the default); ``recorded`` reads the
+        trajectories from ``path`` instead (:mod:`ddism_lab.recorded`, README "Your own data").
+    path : str or list of str
+        Recorded data (Parquet, CSV or MCAP files, or a folder of them); later files replace
+        earlier ones per subsystem. Used with ``source="recorded"``.
+    x0_tol : float
+        Tolerance on the shared initial state of the two recorded experiments (Lemma 1):
+        ``|x(t0) - bar x(t0)|_inf <= x0_tol (1 + |x(t0)|_inf)``.
+    export : bool
+        Write the collected data to ``<run>/data.parquet`` in the recorded-data format.
+    mcap : mapping or None
+        How MCAP topics map to subsystems (see :mod:`ddism_lab.recorded.readers`).
     """
 
     T: int = 10
@@ -115,8 +137,21 @@ class CollectionSettings:
     savgol_order: int = 3
     precision: str = "auto"
     experiments: int = 1
+    tv_weight: float | None = None
+    tv_noise: float | None = None
+    source: str = "plant"
+    path: Any = None
+    x0_tol: float = 1e-6
+    export: Any = False
+    mcap: Any = None
 
     def __post_init__(self) -> None:
+        if self.source not in ("plant", "recorded") or (
+            self.source == "recorded" and not self.path
+        ):
+            raise DataError(
+                f"data.source={self.source!r}: choose plant, or recorded with data.path=<file>"
+            )
         if not isinstance(self.T, int | np.integer) or self.T < 2:
             raise DataError(f"data.T must be an integer >= 2, got {self.T!r}")
         if not (np.isfinite(self.tau) and self.tau > 0):
@@ -146,6 +181,10 @@ class CollectionSettings:
                 f"data.precision=extended applies to exact derivative samples only, but "
                 f"data.derivative={self.derivative!r}; use data.precision=float64 (or auto)"
             )
+        for name in ("tv_weight", "tv_noise"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, int | float) and np.isfinite(v) and v >= 0):
+                raise DataError(f"data.{name} must be null or a finite number >= 0, got {v!r}")
         if self.savgol_window < 3 or self.savgol_window % 2 == 0:
             raise DataError(
                 f"data.savgol_window must be an odd integer >= 3, got {self.savgol_window!r}"
@@ -174,7 +213,7 @@ class CollectionSettings:
     @property
     def margins(self) -> tuple[int, int]:
         """Extra samples needed before and after the ``T`` used ones by the estimator."""
-        if self.derivative == "forward":
+        if self.derivative in ("forward", "tv"):
             return 0, 1
         if self.derivative == "central":
             return 1, 1
@@ -362,7 +401,8 @@ def estimate_derivative(X: np.ndarray, settings: CollectionSettings) -> np.ndarr
 
     ``forward``: ``(x_{k+1} - x_k) / tau``; ``central``: ``(x_{k+1} - x_{k-1}) / (2 tau)``;
     ``savgol``: Savitzky-Golay differentiator (least-squares polynomial of ``savgol_order``
-    over ``savgol_window`` samples).
+    over ``savgol_window`` samples); ``tv``: total-variation regularised differentiation
+    (:func:`ddism_lab.derivatives.tv_derivative`).
     """
     tau = settings.tau
     out = np.full_like(X, np.nan)
@@ -382,6 +422,10 @@ def estimate_derivative(X: np.ndarray, settings: CollectionSettings) -> np.ndarr
             axis=-1,
             mode="interp",
         )
+    elif settings.derivative == "tv":
+        from ddism_lab.derivatives import tv_derivative
+
+        out = tv_derivative(X, tau, noise=settings.tv_noise, weight=settings.tv_weight)
     else:
         raise DataError(f"no estimator for data.derivative={settings.derivative!r}")
     return out
@@ -396,6 +440,7 @@ def collect_trajectories(
     *,
     seed: int,
     round_: int = 0,
+    record: dict | None = None,
 ) -> Dataset:
     """Collect the two trajectories of every subsystem of a shard (eqs. ``data_ct``, ``PD``).
 
@@ -415,6 +460,9 @@ def collect_trajectories(
         Root seed.
     round_ : int
         Algorithm 1 round (a new round draws new data).
+    record : dict, optional
+        Receives the full records (``X, Xbar, U, W, Wbar`` over all ``T + margins`` samples) for
+        :mod:`ddism_lab.recorded`'s export.
 
     Returns
     -------
@@ -489,9 +537,15 @@ def collect_trajectories(
         a = a.reshape(S, k_exp, rows, L).transpose(0, 2, 1, 3).reshape(S, rows, k_exp * L)
         return np.ascontiguousarray(a[:, :, :T])
 
+    if record is not None and k_exp == 1:
+        record.update(X=Xfull, Xbar=Xbarfull, U=U, W=W, Wbar=Wbar, lead=lead)
     U, W, Wbar = stack(U[:, :, win]), stack(W[:, :, win]), stack(Wbar[:, :, win])
     X, Xbar = stack(Xfull[:, :, win]), stack(Xbarfull[:, :, win])
     Xdot, Xdotbar = stack(Xdot), stack(Xdotbar)
+    if record is not None and k_exp > 1:
+        # several experiment pairs: the stacked samples (no estimator margins; the export's
+        # time column is then a sample index, and only exact derivative samples re-read well)
+        record.update(X=X, Xbar=Xbar, U=U, W=W, Wbar=Wbar, lead=0, experiments=k_exp)
     return Dataset(
         U=U,
         X=X,

@@ -147,7 +147,6 @@ def written(request, tmp_path_factory):
 
 _ROS2_FIELD = re.compile(r"^(?!.*__)(?!.*_$)[a-z][a-z0-9_]*$")  # ROS 2 interface rules
 _VALIDATORS: dict[bytes, object] = {}
-_ROS2 = {}
 
 
 def _validate_json(schema_data: bytes, doc: dict) -> None:
@@ -172,11 +171,10 @@ def _validate_json(schema_data: bytes, doc: dict) -> None:
     v.validate({k: val for k, val in doc.items() if val is not None})
 
 
-def _decode(schema, channel, data: bytes) -> dict:
+def _decode(schema, channel, data: bytes, factory) -> dict:
     """Decode with the file's own schema: JSON (validated against it), or CDR through
-    ``mcap-ros2-support`` (which enforces the ROS 2 field-name rules)."""
-    from mcap_ros2.decoder import DecoderFactory
-
+    ``mcap-ros2-support``'s ``factory`` (one per file: it caches by schema id), which enforces
+    the ROS 2 field-name rules."""
     if channel.message_encoding == "json":
         assert schema.encoding == "jsonschema"
         doc = json.loads(data)
@@ -185,7 +183,6 @@ def _decode(schema, channel, data: bytes) -> dict:
     assert channel.message_encoding == "cdr" and schema.encoding == "ros2msg"
     lines = schema.data.decode().splitlines()
     assert all(_ROS2_FIELD.match(line.split()[1]) for line in lines), lines
-    factory = _ROS2.setdefault("factory", DecoderFactory())
     msg = factory.decoder_for("cdr", schema)(data)
     names = json.loads(channel.metadata["ddism_lab.fields"])  # the recorder's own names
     return dict(zip(names, (getattr(msg, k) for k in msg.__slots__), strict=True))
@@ -193,11 +190,13 @@ def _decode(schema, channel, data: bytes) -> dict:
 
 def _mcap_by_topic(path: Path) -> dict[str, list[dict]]:
     from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
 
+    factory = DecoderFactory()
     out: dict[str, list[dict]] = {}
     with open(path, "rb") as f:
         for schema, channel, msg in make_reader(f, validate_crcs=True).iter_messages():
-            d = _decode(schema, channel, msg.data)
+            d = _decode(schema, channel, msg.data, factory)
             d["_log_time"] = msg.log_time
             d["_publish_time"] = msg.publish_time
             out.setdefault(channel.topic, []).append(d)
@@ -334,6 +333,30 @@ def test_mcap_nonfinite_values_are_json_null(tmp_path):
     rows = [json.loads(m.data) for m in log.messages if m.topic == state_topic("iss_only", 5)]
     assert rows[3]["x1"] is None
     assert all(isinstance(v, int | float) for r in rows[4:] for v in r.values())
+
+
+def test_mcap_writer_falls_back_to_the_mcap_package(tmp_path, monkeypatch):
+    """Without foxglove-sdk the pure-Python mcap Writer writes the same messages."""
+    import contextlib
+    import sys
+
+    chunks = _stream()[:4]
+    paths = {}
+    for writer in ("foxglove", "fallback"):
+        expect = contextlib.nullcontext()
+        if writer == "fallback":
+            monkeypatch.setitem(sys.modules, "foxglove", None)  # import foxglove -> ImportError
+            expect = pytest.warns(RuntimeWarning, match="foxglove-sdk not importable")
+        path = tmp_path / f"{writer}.mcap"
+        with expect:
+            rec = McapRecorder(path, threaded=False)
+        assert rec.writer == ("mcap" if writer == "fallback" else "foxglove")
+        for c in chunks:
+            rec.log_chunk(c)
+        rec.close()
+        paths[writer] = path
+    a, b = (_mcap_by_topic(p) for p in paths.values())
+    assert a == b
 
 
 def _messages_in_chunks_before(path: Path, cut: int) -> int:

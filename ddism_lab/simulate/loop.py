@@ -184,14 +184,19 @@ def simulate(
         ``clf_bound_ok`` (None without ``kappa``), ``clf_floor``, ``clf_max_ratio``
         (max of ``V / (V0 e^{-kappa t} + floor)``), ``max_abs_sigma``,
         ``max_abs_sigma_after_first_step`` (from the first controller update on; equal when
-        ``sigma(0) = 0``), ``sigma_band`` (max of :func:`sigma_band`), ``rms_last_second``
+        ``sigma(0) = 0``; ``inf`` when the state turned NaN/inf), ``sigma_band`` (the band the
+        sampled loop holds: ``sigma_band_nominal``, the max of :func:`sigma_band`, plus ``h``
+        times ``sliding_mismatch``, the max of the sliding mismatch ``|delta|`` along the run),
+        ``step_amplification`` and ``stiff_subsystems`` (see
+        :func:`~ddism_lab.simulate.bounds.step_amplification`), ``rms_last_second``
         (RMS of all state components over the last second, every step), ``control_effort``
         (``(1/N) int sum_i |u_i|^2 dt``), ``max_abs_gamma`` (over the recorded steps),
         ``transient_mismatch_x0`` and
         ``ism_margin`` (max of :func:`transient_mismatch` at ``x(0)`` and min of
         :func:`ism_margin`: the band can only hold while the first stays below the second),
         ``steps``, ``wall_s``, ``compile_s`` (kernel compile/load, inside ``wall_s``),
-        ``subsystem_steps_per_s`` (excluding it), ``converged``, ``diverged``, ``status``,
+        ``subsystem_steps_per_s`` (excluding it), ``converged``, ``diverged``, ``status``
+        (``ok``, ``band_exceeded``, ``stiff`` or ``diverged``; see the package docstring),
         ``message`` and the run settings.
 
     Raises
@@ -224,8 +229,7 @@ def simulate(
         integrator=run.integrator,
         threads=run.threads,
     )
-    if run.engine == "numba":
-        engine_.warm_up(st, run.rows.size)
+    engine_.warm_up(st, run.rows.size)
     t_loop = time.perf_counter()
     outcome = _advance_blocks(engine_, st, ctx, run, checks, callbacks)
     timing = {
@@ -561,6 +565,9 @@ def _advance_blocks(
             u=rec.u,
             aggregates={name: rec.agg[:, j].copy() for j, name in enumerate(AGGREGATES)},
         )
+        if run.ism:  # the band the sampled loop holds so far (metrics "sigma_band" at the end)
+            held = checks.band + run.h * math.sqrt(st.acc[6])
+            chunk.aggregates["sigma_band"] = np.full(n_rec, held)
         _check_clf(out, chunk, k, n_rec, checks)
         for cb in callbacks:
             cb(chunk)
@@ -586,9 +593,12 @@ def _check_clf(out: _Outcome, chunk: SimChunk, k: int, n_rec: int, checks: _Chec
     V = chunk.aggregates["V"]
     if k == 0 and n_rec:
         out.V0 = float(V[0])
-    if checks.kappa is None or not n_rec:
+    if checks.kappa is None:
         return
     bound = out.V0 * np.exp(-checks.kappa * chunk.t) + checks.floor
+    chunk.aggregates["clf_bound"] = bound  # streamed beside V for the viewers
+    if not n_rec:
+        return
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = V / bound
     out.clf_ratio = max(out.clf_ratio, float(np.nanmax(ratio)) if np.isfinite(ratio).any() else 0)
@@ -675,6 +685,11 @@ def _summarise(
         "status": status,
         "message": message,
     }
+    if len(ctx.classes) > 1:  # a network of classes: the final state of each
+        with np.errstate(invalid="ignore"):
+            metrics["final_norm_inf_per_class"] = {
+                c.name: float(np.max(np.abs(st.X[c.rows, : c.n]))) for c in ctx.classes
+            }
     return SimResult(run.scenario, run.controller, metrics, Xf, zeta_f, status, message)
 
 
