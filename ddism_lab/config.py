@@ -44,7 +44,13 @@ import numpy as np
 from ddism_lab.data import CollectionSettings, DataError
 from ddism_lab.design.algorithm import DesignSettings
 from ddism_lab.design.ism import ISMSettings, ISMSettingsError
-from ddism_lab.design.iss import FORMULATIONS, OBJECTIVES, ISSSettings, ISSSettingsError
+from ddism_lab.design.iss import (
+    FORMULATIONS,
+    OBJECTIVES,
+    ISSSettings,
+    ISSSettingsError,
+    design_step,
+)
 from ddism_lab.design.verify import VerifySettings
 from ddism_lab.util import to_plain
 
@@ -138,13 +144,17 @@ class DesignConf:
     robust: bool = False
     gain_weight: float = 0.0
     tune_samples: int = 8
+    step: Any = None  # s; null = max(sim.dt, sim.control_period) (ddism_lab.design.iss.design_step)
+    step_fraction: float = 0.2
+    spectral_rule: str = "auto"
+    T_min: Any = None  # null = z_i + m_i (Lemma 1: [Delta; U] of full row rank)
 
 
 @dataclass
 class ISMConf:
     """Schema of the ``ism`` group (Lemmas 1 and 3)."""
 
-    c_rule: str = "fixed"
+    c_rule: str = "auto"
     C: Any = None  # m x n matrix (list of rows); shape checked by validate_config
     theta_margin: float = 0.005
     boundary_layer: float = 0.0
@@ -494,6 +504,9 @@ def validate_config(cfg: Any) -> RunSettings:
                 data, "savgol_order", "data", integer=True, minimum=1, default=dd["savgol_order"]
             ),
             precision=str(data.get("precision", dd["precision"])),
+            experiments=_num(
+                data, "experiments", "data", integer=True, minimum=1, default=dd["experiments"]
+            ),
             tv_weight=data.get("tv_weight", dd["tv_weight"]),
             tv_noise=data.get("tv_noise", dd["tv_noise"]),
             source=str(data.get("source", dd["source"])),
@@ -516,13 +529,16 @@ def validate_config(cfg: Any) -> RunSettings:
             interface=str(design.get("interface", "cvxpy")),
             robust=bool(design.get("robust", False)),
             gain_weight=_num(design, "gain_weight", "design", minimum=0, default=0.0),
+            step=design_step(design, _section(cfg, "sim")),
+            step_fraction=_num(design, "step_fraction", "design", positive=True, default=0.2),
+            spectral_rule=str(design.get("spectral_rule", "auto")),
         )
         C = ism.get("C")
         ism_kw: dict[str, Any] = {}
         if "C" in ism:  # absent: ISMSettings' default (the paper's [1 1])
             ism_kw["C"] = None if C is None else tuple(tuple(float(v) for v in row) for row in C)
         ism_s = ISMSettings(
-            c_rule=str(ism.get("c_rule", "fixed")),
+            c_rule=str(ism.get("c_rule", "auto")),
             theta_margin=_num(ism, "theta_margin", "ism", positive=True, default=0.005),
             boundary_layer=_num(ism, "boundary_layer", "ism", minimum=0, default=0.0),
             b_estimator=str(ism.get("b_estimator", "lemma")),
@@ -538,12 +554,13 @@ def validate_config(cfg: Any) -> RunSettings:
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"bad value in the config: {exc}") from None
     ism_s = _portable_region(data_s, ism_s)
-    if ism_s.c_rule == "fixed" and ism_s.C is not None:
+    if ism_s.c_rule in ("fixed", "auto") and ism_s.C is not None:
         shape = (len(ism_s.C), *{len(row) for row in ism_s.C})
         if shape != (plant.n_inputs, plant.n_states):
             raise ConfigError(
                 f"ism.C has shape {shape}; it must be (m, n) = ({plant.n_inputs}, "
-                f"{plant.n_states}) for plant.B"
+                f"{plant.n_states}) for plant.B, or leave ism.C=null with ism.c_rule=auto "
+                f"(ism.c_rule: auto, fixed, pseudo_inverse or transpose)"
             )
     design_s = DesignSettings(
         iss=iss,
@@ -554,9 +571,25 @@ def validate_config(cfg: Any) -> RunSettings:
         ),
         max_rounds=_num(design, "max_rounds", "design", integer=True, minimum=1, default=5),
         T_growth=_num(design, "T_growth", "design", minimum=1.0, default=2.0),
+        T_min=(
+            n_features + plant.n_inputs  # Lemma 1: [Delta; U] of full row rank needs T >= z + m
+            if design.get("T_min") is None
+            else _num(design, "T_min", "design", integer=True, minimum=2)
+        ),
     )
+    if data_s.T < design_s.T_min:
+        log.info(
+            "data.T=%d < design.T_min=%d (z_i + m_i: Lemma 1 needs [Delta; U] of full row "
+            "rank): round 0 takes T=%d samples from experiment pairs of at most %d samples",
+            data_s.T,
+            design_s.T_min,
+            design_s.T_min,
+            data_s.T,
+        )
     if data_s.source == "plant":  # recorded data: T comes from the file (checked per subsystem)
-        _check_rank_condition(data_s.T, n_features, dict(cfg["dictionary"]), design_s)
+        _check_rank_condition(
+            max(data_s.T, design_s.T_min), n_features, dict(cfg["dictionary"]), design_s
+        )
     kappa = _num(design, "kappa", "design", positive=True)
     mu = _num(design, "mu", "design", positive=True)
     backend = str(par.get("backend", "loky"))

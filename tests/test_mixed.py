@@ -102,12 +102,20 @@ def test_gain_weight_bounds_the_multi_input_gains():
     )
     ism = ISMSettings(c_rule="pseudo_inverse", C=None)
     out = {}
-    for w in (0.0, 1e-2):
-        s = DesignSettings(iss=ISSSettings(interface="direct", gain_weight=w), ism=ism)
+    # the minimum-norm particular solution of thm3 (the former default) gave |K_1| ~ 1e5-1e7;
+    # the default input-free one and the explicit gain_weight both keep K_1 small
+    cases = {
+        "min_norm": {"input_free_particular": False},
+        "default": {},
+        "gain_weight": {"gain_weight": 1e-2},
+    }
+    for key, kw in cases.items():
+        s = DesignSettings(iss=ISSSettings(interface="direct", **kw), ism=ism)
         b = design_dataset(ds, dic, np.ones(8), np.ones(8), s)
         assert b.verified.sum() >= 6, b.messages  # a draw may be not rich (collected again)
-        out[w] = np.abs(b.K[b.verified][:, :, :3]).max(axis=(1, 2))
-    assert np.median(out[0.0]) > 1e4 and out[1e-2].max() < 1e3
+        out[key] = np.abs(b.K[b.verified][:, :, :3]).max(axis=(1, 2))
+    assert np.median(out["min_norm"]) > 1e4
+    assert out["default"].max() < 1e3 and out["gain_weight"].max() < 1e3
     with pytest.raises(ISSSettingsError, match="design.gain_weight > 0 needs design.interface"):
         ISSSettings(interface="cvxpy", gain_weight=0.1)
 
@@ -145,7 +153,10 @@ def test_run_writes_per_class_artefacts(tmp_path):
         ({"members": {"indices": [1, 1]}}, "must be distinct"),
         ({"colour": "red"}, r"unknown key\(s\) \['colour'\]"),
         ({"plant": None}, r"classes\[two_input3\]\.plant must be given"),
-        ({"data": {"T": 5}}, r"classes\[two_input3\]: data\.T=5 must exceed"),
+        (  # data.T below z + m is raised to design.T_min; with T_min lowered it is refused
+            {"data": {"T": 5}, "design": {"T_min": 2}},
+            r"classes\[two_input3\]: data\.T=5 must exceed",
+        ),
     ],
 )
 def test_bad_class_configs_name_the_class_and_key(change, needle):
