@@ -106,7 +106,8 @@ class CollectionSettings:
         Tolerance on the shared initial state of the two recorded experiments (Lemma 1):
         ``|x(t0) - bar x(t0)|_inf <= x0_tol (1 + |x(t0)|_inf)``.
     export : bool
-        Write the collected data to ``<run>/data.parquet`` in the recorded-data format.
+        Write the collected data to ``<run>/data.parquet`` in the recorded-data format (the
+        pipeline hands the workers the folder of their parts here instead of ``True``).
     mcap : mapping or None
         How MCAP topics map to subsystems (see :mod:`ddism_lab.recorded.readers`).
     """

@@ -171,8 +171,6 @@ def finish(
 
 def recorded_dataset(settings: Any, network: Network, index: np.ndarray) -> Dataset:
     """The largest usable group of recorded data among ``index`` (for ``design.tune_kappa``)."""
-    from ddism_lab.plant import Plant
-
     index = np.asarray(index, np.int64)
     D, Dn = network.coupling_for(index)
     sd = load_shard(
@@ -180,7 +178,7 @@ def recorded_dataset(settings: Any, network: Network, index: np.ndarray) -> Data
         index,
         D,
         Dn,
-        Plant(network.plant).spec.gamma_bound,
+        network.plant.gamma_bound,
         settings.data,
         network.n_states,
         network.plant.n_inputs,
