@@ -425,3 +425,15 @@ def test_data_request_for_binding_and_not_rich_subsystems():
     rows = data_request(b, Cert, z=9, m=1, margins=(0, 1), T_growth=2.0)
     assert [r["subsystem"] for r in rows] == [2]
     assert rows[0]["T_design"] == 20 and rows[0]["samples"] == 21 and rows[0]["round"] == 1
+
+
+def test_tune_kappa_uses_the_recorded_data(exported, monkeypatch):
+    import ddism_lab.network_design as nd
+
+    def no_collection(*args, **kwargs):
+        raise AssertionError("recorded runs must not collect")
+
+    monkeypatch.setattr(nd, "collect_trajectories", no_collection)
+    _, path = exported
+    b = _run(None, "data.source=recorded", f"data.path={path}", "design.tune_kappa=true")
+    assert np.isfinite(b.metrics["tuning"]["kappa_min"])
