@@ -1,4 +1,4 @@
-"""Scaling study: the paper's ring network for N from 1000 to 100000 subsystems.
+"""Scaling study: the paper's ring network from N = 1e3 to 1e6 subsystems (design and simulation).
 
 For each N one ``ddism-lab experiment=paper_ring topology.n_subsystems=N`` process runs into
 ``<outputs>/scaling/N<N>/`` (a fresh process per N, so MU is not shared between sizes). The
@@ -13,20 +13,84 @@ Usage::
     python experiments/scaling.py                              # N = 1e3, 3e3, 1e4, 3e4, 1e5
     python experiments/scaling.py --sizes 1000 2000 --resume -- parallel.n_jobs=4
 
-The simulator is off (the study is about the design). Arguments after ``--`` are passed to every
-job as Hydra overrides.
+The simulator is off in the design study. Arguments after ``--`` are passed to every job as
+Hydra overrides. Each design job is also sampled from outside (psutil, every 0.5 s, the job and
+all its worker processes): ``outer peak RSS (MB)`` and the 1-minute load average at its start and
+end (the machine is shared, so wall times are only comparable at similar load). The per-stage
+columns are the time summed over subsystems per subsystem (us): flat in N means linear cost.
+
+Two more parts (each alone, or together with ``--design``)::
+
+    python experiments/scaling.py --sim                 # simulate N = 1e4, 1e5 for 1 s, one core
+    python experiments/scaling.py --cold                # first `ddism-lab` on a fresh machine
+    python experiments/scaling.py --sizes 1000000 -- ism.region=0 parallel.n_jobs=2
+
+``--sim`` designs the paper ring (N = 2000) in this process, tiles its controllers over a ring of
+each size in ``--sim-sizes`` (the simulated dynamics and coupling are those of the larger ring;
+what the design of a larger ring would change is only which of the ~2000 distinct controllers a
+subsystem gets) and simulates the ISM scenario from [-1, 1] for ``--horizon`` s at dt = 1e-4 on
+one thread with the default recording (10 representatives, every 10th step), reporting the
+wall time, the kernel's subsystem-steps/s and the peak RSS above the RSS before the run.
+
+``--cold`` runs the default experiment (``ddism-lab`` with no overrides but the run dir) once
+with empty numba / kernel / bytecode caches (``NUMBA_CACHE_DIR``, ``DDISM_LAB_KERNEL_CACHE`` and
+``PYTHONPYCACHEPREFIX`` pointed at new temporary folders, so nothing shared is deleted), then
+once more warm, and reports both wall times and where the time went (the run log's timestamps
+of the design, the kernel compile and the scenarios).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import threading
+import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
-from _common import ddism_lab, output_root, split_overrides
+from _common import REPO, Job, output_root, split_overrides
 
 SIZES = (1000, 3000, 10000, 30000, 100000)
+
+
+def sampled_job(
+    *overrides: str, env: dict | None = None, interval: float = 0.5
+) -> tuple[Job, dict]:
+    """Run ``python -m ddism_lab overrides...`` and sample its RSS (with every descendant) and
+    the load average from outside; returns the job and ``{peak_rss_mb, load_start, load_end}``."""
+    import psutil
+
+    args = [sys.executable, "-m", "ddism_lab", *overrides]
+    load0 = os.getloadavg()[0]
+    t0 = time.perf_counter()
+    with tempfile.TemporaryFile("w+") as fo, tempfile.TemporaryFile("w+") as fe:
+        proc = subprocess.Popen(args, stdout=fo, stderr=fe, text=True, cwd=REPO, env=env)
+        peak = 0
+        root = psutil.Process(proc.pid)
+        while proc.poll() is None:
+            try:
+                procs = [root, *root.children(recursive=True)]
+                total = 0
+                for q in procs:
+                    try:
+                        total += q.memory_info().rss
+                    except psutil.Error:
+                        pass
+                peak = max(peak, total)
+            except psutil.Error:
+                pass
+            time.sleep(interval)
+        wall = time.perf_counter() - t0
+        fo.seek(0)
+        fe.seek(0)
+        job = Job(list(overrides), proc.returncode, wall, fo.read(), fe.read())
+    return job, {"peak_rss_mb": peak / 2**20, "load_start": load0, "load_end": os.getloadavg()[0]}
 
 
 def study(out: Path, sizes: tuple[int, ...], *, resume: bool, overrides: list[str]) -> pd.DataFrame:
@@ -34,15 +98,21 @@ def study(out: Path, sizes: tuple[int, ...], *, resume: bool, overrides: list[st
     rows = []
     for N in sizes:
         run = out / f"N{N}"
-        job = ddism_lab(
+        job, outer = sampled_job(
             "experiment=paper_ring",
             f"topology.n_subsystems={N}",
             f"hydra.run.dir={run}",
             f"resume={str(resume).lower()}",
-            "sim.enabled=false",
+            "sim=none",
+            "parallel.progress=false",
             *overrides,
         )
-        print(f"[{job.wall_s:7.1f} s] N={N}: {job.last_line}", flush=True)
+        print(
+            f"[{job.wall_s:7.1f} s] N={N}: {job.last_line} (outer peak RSS"
+            f" {outer['peak_rss_mb']:.0f} MB, load {outer['load_start']:.1f}->"
+            f"{outer['load_end']:.1f})",
+            flush=True,
+        )
         row: dict = {"N": N, "process wall (s)": job.wall_s, "returncode": job.returncode}
         try:
             m = json.loads((run / "metrics.json").read_text())
@@ -55,11 +125,181 @@ def study(out: Path, sizes: tuple[int, ...], *, resume: bool, overrides: list[st
                 "MU (Mbit/subsystem)": m.get("mu_mbit_per_subsystem"),
                 "held (bytes/subsystem)": m.get("held_bytes_per_subsystem"),
                 "peak RSS (MB)": m.get("peak_rss_mb"),
+                "outer peak RSS (MB)": outer["peak_rss_mb"],
+                "load avg start": outer["load_start"],
+                "load avg end": outer["load_end"],
                 "certified": m.get("certified"),
                 "kappa": m.get("kappa"),
+                "round sizes": ",".join(str(r["n_attempted"]) for r in m.get("rounds") or []),
             }
         )
+        for stage, sec in (m.get("stage_s") or {}).items():
+            row[f"{stage} (us/subsystem)"] = 1e6 * sec / N
         rows.append(row)
+    return pd.DataFrame(rows)
+
+
+class _SelfPeak:
+    """Peak RSS of this process alone (the simulation runs in it), sampled every 20 ms."""
+
+    def __enter__(self) -> _SelfPeak:
+        import psutil
+
+        self._proc = psutil.Process()
+        self.peak = self._proc.memory_info().rss
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.02):
+            self.peak = max(self.peak, self._proc.memory_info().rss)
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.peak = max(self.peak, self._proc.memory_info().rss)
+
+
+def sim_study(sizes: tuple[int, ...], *, horizon: float, overrides: list[str]) -> pd.DataFrame:
+    """Simulate the tiled paper ring at every size for ``horizon`` s on one thread."""
+    import warnings
+
+    from hydra import compose, initialize_config_dir
+
+    from ddism_lab.design.algorithm import DesignBlock
+    from ddism_lab.metrics import rss_bytes
+    from ddism_lab.network import Network
+    from ddism_lab.pipeline import run
+    from ddism_lab.simulate import simulate
+    from ddism_lab.topology import ring
+
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        cfg = compose(
+            "config",
+            overrides=["experiment=paper_ring", "parallel.progress=false", "sim=none", *overrides],
+        )
+    t0 = time.perf_counter()
+    res = run(cfg)
+    print(
+        f"designed the paper ring N={res.network.n_subsystems} in {time.perf_counter() - t0:.1f} s"
+    )
+    try:  # the design's worker processes are not part of the simulation's memory
+        from joblib.externals.loky import get_reusable_executor
+
+        get_reusable_executor().shutdown(wait=True)
+    except Exception:  # noqa: BLE001 - only a measurement nicety
+        pass
+    net0, b0 = res.network, res.block
+    rows = []
+    for N in sizes:
+        net = Network(net0.plant, net0.dictionary, ring(N, 0.01), net0.pattern)
+        reps = -(-N // len(b0))
+        n, m, z = net.n_states, net.plant.n_inputs, net.dictionary.n_features
+        block = DesignBlock.empty(np.arange(N), n, m, z)
+        for name in ("K", "F", "C", "P", "B_hat"):
+            getattr(block, name)[:] = np.tile(getattr(b0, name), (reps, 1, 1))[:N]
+        block.scalars["Theta"][:] = np.tile(b0.scalars["Theta"], reps)[:N]
+        rss_before = rss_bytes(include_children=False)
+        load0 = os.getloadavg()[0]
+        cpu0 = time.process_time()
+        with warnings.catch_warnings(), _SelfPeak() as mem:
+            warnings.simplefilter("ignore")
+            r = simulate(net, block, scenario="ism", x0=1.0, horizon=horizon, threads=1)
+        cpu = time.process_time() - cpu0
+        mt = r.metrics
+        rows.append(
+            {
+                "N": N,
+                "horizon (s)": horizon,
+                "steps": mt["steps"],
+                "wall (s)": mt["wall_s"],
+                "of which compile/load (s)": mt["compile_s"],
+                "CPU (s)": cpu,
+                "subsystem-steps/s": mt["subsystem_steps_per_s"],
+                "RSS before (MB)": rss_before / 2**20,
+                "peak RSS above before (MB)": (mem.peak - rss_before) / 2**20,
+                "bytes/subsystem": (mem.peak - rss_before) / N,
+                "load avg start": load0,
+                "load avg end": os.getloadavg()[0],
+                "status": mt["status"],
+            }
+        )
+        print(
+            f"  N={N}: {mt['wall_s']:.1f} s wall ({mt['compile_s']:.2f} s compile/load),"
+            f" {mt['subsystem_steps_per_s']:.3g} subsystem-steps/s, +{rows[-1]['peak RSS above before (MB)']:.0f}"
+            f" MB, status {mt['status']}, load {load0:.1f}",
+            flush=True,
+        )
+        del net, block, r
+    return pd.DataFrame(rows)
+
+
+_STAMP = re.compile(r"^\[?(\d{4}-\d\d-\d\d[ T]\d\d:\d\d:\d\d[,.]\d+)")
+
+
+def _log_timeline(log: Path, t_start: float) -> list[str]:
+    """The run log's lines with their time since the process started (s)."""
+    from datetime import datetime
+
+    out = []
+    try:
+        lines = log.read_text().splitlines()
+    except OSError:
+        return out
+    for ln in lines:
+        mt = _STAMP.match(ln)
+        if not mt:
+            continue
+        stamp = datetime.fromisoformat(mt.group(1).replace(",", ".")).timestamp()
+        msg = re.sub(r"^\]?(\[[^]]*\])*\s*-?\s*", "", ln[mt.end() :])
+        out.append(f"{stamp - t_start:7.1f} s  {msg.strip()[:150]}")
+    return out
+
+
+def cold_study(out: Path, overrides: list[str]) -> pd.DataFrame:
+    """The default experiment, once with empty caches and once warm, with the log's timeline."""
+    fresh = Path(tempfile.mkdtemp(prefix="ddism_cold_"))
+    env = dict(os.environ)
+    env.update(
+        NUMBA_CACHE_DIR=str(fresh / "numba"),
+        DDISM_LAB_KERNEL_CACHE=str(fresh / "kernels"),
+        PYTHONPYCACHEPREFIX=str(fresh / "pyc"),
+    )
+    rows = []
+    for label in ("cold", "warm"):
+        run = out / label
+        t_start = time.time()
+        job, outer = sampled_job(f"hydra.run.dir={run}", *overrides, env=env)
+        print(
+            f"[{job.wall_s:7.1f} s] {label}: {job.last_line} (peak RSS {outer['peak_rss_mb']:.0f}"
+            f" MB, load {outer['load_start']:.1f}->{outer['load_end']:.1f})",
+            flush=True,
+        )
+        timeline = _log_timeline(run / "ddism_lab.log", t_start)
+        (out / f"{label}_timeline.txt").write_text("\n".join(timeline) + "\n")
+        for ln in timeline:
+            if re.search(r"compil|design|scenario|simulat|wrote|written", ln, re.I):
+                print("   ", ln)
+        compiles = [
+            float(x)
+            for x in re.findall(
+                r"compiled the simulation kernel \S+ in ([\d.]+) s",
+                (run / "ddism_lab.log").read_text() if (run / "ddism_lab.log").exists() else "",
+            )
+        ]
+        rows.append(
+            {
+                "run": label,
+                "wall (s)": job.wall_s,
+                "returncode": job.returncode,
+                "kernel compiles (s)": ",".join(f"{c:.1f}" for c in compiles),
+                "peak RSS (MB)": outer["peak_rss_mb"],
+                "load avg start": outer["load_start"],
+                "load avg end": outer["load_end"],
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -96,9 +336,26 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sizes", nargs="+", type=int, default=SIZES)
     p.add_argument("--out", type=Path, default=None, help="default: <outputs>/scaling")
     p.add_argument("--resume", action="store_true", help="skip sizes already complete")
+    p.add_argument("--design", action="store_true", help="the design study (default when alone)")
+    p.add_argument("--sim", action="store_true", help="simulate the tiled ring (--sim-sizes)")
+    p.add_argument("--sim-sizes", nargs="+", type=int, default=(10000, 100000))
+    p.add_argument("--horizon", type=float, default=1.0, help="simulated seconds (--sim)")
+    p.add_argument("--cold", action="store_true", help="first ddism-lab with empty caches")
     args = p.parse_args(argv)
     out = (args.out or output_root() / "scaling").resolve()
     out.mkdir(parents=True, exist_ok=True)
+    ok = True
+    if args.sim:
+        df = sim_study(tuple(args.sim_sizes), horizon=args.horizon, overrides=overrides)
+        df.to_csv(out / "scaling_sim.csv", index=False)
+        print("\n" + df.to_markdown(index=False, floatfmt=".4g"))
+    if args.cold:
+        df = cold_study(out / "cold", overrides)
+        df.to_csv(out / "scaling_cold.csv", index=False)
+        print("\n" + df.to_markdown(index=False, floatfmt=".4g"))
+        ok = ok and bool((df["returncode"] == 0).all())
+    if (args.sim or args.cold) and not args.design:
+        return 0 if ok else 1
     df = study(out, tuple(args.sizes), resume=args.resume, overrides=overrides)
     df.to_csv(out / "scaling.csv", index=False)
     (out / "scaling.md").write_text(df.to_markdown(index=False, floatfmt=".4g") + "\n")
@@ -106,7 +363,7 @@ def main(argv: list[str] | None = None) -> int:
     print(df.to_markdown(index=False, floatfmt=".4g"))
     plotted = _plot(df, out / "scaling.png")
     print(f"written: {out / 'scaling.csv'}, scaling.md" + (", scaling.png" if plotted else ""))
-    return 0 if (df["returncode"] == 0).all() else 1
+    return 0 if ok and (df["returncode"] == 0).all() else 1
 
 
 if __name__ == "__main__":
