@@ -192,6 +192,9 @@ def sim_study(sizes: tuple[int, ...], *, horizon: float, overrides: list[str]) -
     except Exception:  # noqa: BLE001 - only a measurement nicety
         pass
     net0, b0 = res.network, res.block
+    with warnings.catch_warnings():  # load the kernel first: the rows' memory is the run's own
+        warnings.simplefilter("ignore")
+        simulate(net0, b0, scenario="ism", x0=1.0, horizon=0.01, threads=1)
     rows = []
     for N in sizes:
         net = Network(net0.plant, net0.dictionary, ring(N, 0.01), net0.pattern)
@@ -219,6 +222,7 @@ def sim_study(sizes: tuple[int, ...], *, horizon: float, overrides: list[str]) -
                 "CPU (s)": cpu,
                 "subsystem-steps/s": mt["subsystem_steps_per_s"],
                 "RSS before (MB)": rss_before / 2**20,
+                "peak RSS (MB)": mem.peak / 2**20,
                 "peak RSS above before (MB)": (mem.peak - rss_before) / 2**20,
                 "bytes/subsystem": (mem.peak - rss_before) / N,
                 "load avg start": load0,
@@ -258,6 +262,38 @@ def _log_timeline(log: Path, t_start: float) -> list[str]:
     return out
 
 
+def cold_breakdown(run: Path, t_start: float, wall: float) -> dict:
+    """Where the wall time of one finished run went (s), from its timings, metrics and log."""
+    from datetime import datetime
+
+    def stamp(pattern: str) -> float | None:
+        for ln in (run / "ddism_lab.log").read_text().splitlines():
+            mt = _STAMP.match(ln)
+            if mt and re.search(pattern, ln):
+                return datetime.fromisoformat(mt.group(1).replace(",", ".")).timestamp() - t_start
+        return None
+
+    tm = json.loads((run / "timings.json").read_text())
+    m = json.loads((run / "metrics.json").read_text())
+    done = (run / "COMPLETE").stat().st_mtime - t_start
+    job0 = done - tm["job_wall_s"]  # the pipeline's clock starts after the imports
+    design_end = job0 + tm["design_wall_s"]
+    c0, c1 = stamp(r"compiling the simulation kernel"), stamp(r"compiled the simulation kernel")
+    s_end = stamp(r"\bsim \S+: final")
+    sc = (m.get("sim") or {}).get("scenarios") or {}
+    out = {
+        "start-up and imports": job0,
+        "design": tm["design_wall_s"],
+        "design end -> kernel": (c0 if c0 is not None else design_end) - design_end,
+        "kernel compile/load (parent)": (c1 - c0) if c0 is not None and c1 is not None else 0.0,
+        "scenarios (parallel processes)": (s_end - (c1 or design_end)) if s_end else None,
+        "longest scenario (inside its process)": max((v["wall_s"] for v in sc.values()), default=0),
+        "figures and artefacts": done - (s_end or design_end),
+        "exit after COMPLETE": wall - done,
+    }
+    return {k: (round(v, 1) if v is not None else None) for k, v in out.items()}
+
+
 def cold_study(out: Path, overrides: list[str]) -> pd.DataFrame:
     """The default experiment, once with empty caches and once warm, with the log's timeline."""
     fresh = Path(tempfile.mkdtemp(prefix="ddism_cold_"))
@@ -282,6 +318,12 @@ def cold_study(out: Path, overrides: list[str]) -> pd.DataFrame:
         for ln in timeline:
             if re.search(r"compil|design|scenario|simulat|wrote|written", ln, re.I):
                 print("   ", ln)
+        try:
+            parts = cold_breakdown(run, t_start, job.wall_s)
+        except (OSError, ValueError, KeyError) as err:
+            parts = {"breakdown": f"unavailable: {err}"}
+        for k, v in parts.items():
+            print(f"    {k:<40} {v}")
         compiles = [
             float(x)
             for x in re.findall(
@@ -298,6 +340,7 @@ def cold_study(out: Path, overrides: list[str]) -> pd.DataFrame:
                 "peak RSS (MB)": outer["peak_rss_mb"],
                 "load avg start": outer["load_start"],
                 "load avg end": outer["load_end"],
+                **{f"{k} (s)": v for k, v in parts.items()},
             }
         )
     return pd.DataFrame(rows)
