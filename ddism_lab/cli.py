@@ -31,7 +31,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+from ddism_lab.config import CONF_DIR, CONF_SOURCE
 
 log = logging.getLogger("ddism_lab")
 
@@ -268,9 +268,7 @@ def main() -> None:
         raise SystemExit(2)
     import hydra
 
-    import ddism_lab.config  # noqa: F401 - registers the structured-config schemas
-
-    hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")(_hydra_main)()
+    hydra.main(version_base="1.3", config_path=CONF_SOURCE, config_name="config")(_hydra_main)()
 
 
 def table_main(argv: list[str] | None = None) -> int:

@@ -37,6 +37,7 @@ import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -64,9 +65,24 @@ __all__ = [
     "ParallelConf",
     "PathsConf",
     "CONFIG_ERRORS",
+    "CONF_DIR",
+    "CONF_SOURCE",
 ]
 
 log = logging.getLogger("ddism_lab")
+
+_PACKAGE = Path(__file__).resolve().parent
+_REPO_CONF = _PACKAGE.parent / "conf"
+_WHEEL_CONF = _PACKAGE / "conf"
+#: ``True`` in a checkout or an editable install: the repository's ``conf/`` is read in place.
+IN_CHECKOUT = (_REPO_CONF / "config.yaml").is_file() and (_PACKAGE.parent / "pyproject.toml").is_file()
+#: The config tree as a directory: the repository's ``conf/`` in a checkout (or an editable
+#: install), else the copy a wheel carries inside the package (``ddism_lab/conf``, put there by
+#: the build hook in ``setup.py``; the repository keeps a single ``conf/``).
+CONF_DIR = str(_REPO_CONF if IN_CHECKOUT else _WHEEL_CONF)
+#: The same tree as Hydra's primary config source: a directory path in a checkout,
+#: ``pkg://ddism_lab.conf`` in an installed wheel.
+CONF_SOURCE = CONF_DIR if IN_CHECKOUT else "pkg://ddism_lab.conf"
 
 
 class ConfigError(ValueError):
@@ -618,8 +634,6 @@ def compose(overrides: list[str] | None = None, conf_dir: str | None = None):
     """
     from hydra import compose as _compose
     from hydra import initialize_config_dir
-
-    from ddism_lab.cli import CONF_DIR
 
     with initialize_config_dir(config_dir=conf_dir or CONF_DIR, version_base="1.3"):
         return _compose("config", overrides=list(overrides or []))
