@@ -24,11 +24,13 @@ experiment_name: custom
 resume: false
 paper: {}
 
+# Run folders: readable date and time plus a suffix unique to the launch (${ddism_unique:},
+# registered by ddism_lab.config), so runs and sweeps started in the same second never share one.
 hydra:
   run:
-    dir: ${paths.output_dir}/runs/${experiment_name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: ${paths.output_dir}/runs/${experiment_name}/${now:%Y-%m-%d_%H-%M-%S}_${ddism_unique:}
   sweep:
-    dir: ${paths.output_dir}/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    dir: ${paths.output_dir}/multirun/${now:%Y-%m-%d_%H-%M-%S}_${ddism_unique:}
     subdir: ${hydra.job.num}
   job:
     name: ddism_lab

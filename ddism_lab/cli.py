@@ -1,41 +1,67 @@
 """Command-line entry points: ``ddism-lab`` (the Hydra main) and ``ddism-table``.
 
-``ddism-lab [-m] [overrides...]`` composes ``conf/``, validates it (:mod:`ddism_lab.config`),
-runs :func:`ddism_lab.pipeline.run` and writes into the Hydra output directory
+``ddism-lab [-m] [overrides...]`` composes the config tree (:data:`ddism_lab.config.CONF_DIR`
+plus ``--config-dir`` / ``hydra.searchpath``), validates it (:mod:`ddism_lab.config`), runs
+:func:`ddism_lab.pipeline.run` and writes into the run folder
 
-* ``config.yaml``, ``metrics.json``, ``design.parquet``, ``COMPLETE`` (the pipeline),
+* ``config.yaml``, ``metrics.json``, ``design.parquet`` (the pipeline),
 * ``timings.json`` (this module: the job's wall time beside the pipeline's stage times),
-* ``FAILED`` (this module, instead of ``COMPLETE``) with the one-line reason when the job
-  raised; the traceback goes to the job's log file ``ddism_lab.log``.
+* ``COMPLETE`` last, after every other artefact, or
+* ``FAILED`` (instead of ``COMPLETE``) with the one-line reason when the job ended any other
+  way (``interrupted`` for Ctrl-C); the traceback goes to the job's log ``ddism_lab.log``.
 
 A folder with neither marker was killed (or is still running): ``ddism-table`` reports it as
-``incomplete``. With ``resume=true`` a job whose folder already holds ``COMPLETE`` and a readable
-``metrics.json`` for the same config prints ``skipped (complete)`` and returns, so relaunching a
-sweep into the same ``hydra.sweep.dir`` runs only the missing jobs.
+``incomplete``. Run folders are ``<outputs>/runs/<experiment>/<date>_<time>_<suffix>`` and
+sweeps ``<outputs>/multirun/<date>_<time>_<suffix>/<job>``: the suffix is unique per launch, so
+runs and sweeps started in the same second never share a folder. With ``resume=true`` a job
+whose folder already holds ``COMPLETE`` and a readable ``metrics.json`` for the same config
+prints ``skipped (complete)`` and returns, so relaunching a sweep into the same
+``hydra.sweep.dir`` runs only the missing jobs.
 
-Exit codes: 0 success; 1 the network was not certified (single run) or a job raised; 2 a config
-error (before any design work). In a multirun an uncertified job is a result, not an error: it is
-reported and the sweep goes on.
+Exit codes (:class:`Exit`; a sweep exits with the largest code of its jobs):
+
+==== ===================================================================================
+0    success (the network is certified)
+1    the network was not certified (a result: in a sweep the other jobs go on)
+2    config error: composition (unknown option or key, wrong type, null group) or
+     validation (ranges, shapes, NaN/inf, ...); nothing was designed
+3    the run raised (an unexpected error; the traceback is in the run's log)
+4    too large: the up-front memory estimate refuses the size, or the run ran out of memory
+130  interrupted (SIGINT, Ctrl-C)
+143  terminated (SIGTERM)
+==== ===================================================================================
+
+Worker processes end with the run (loky workers die with their parent, also on SIGKILL).
 """
 
 from __future__ import annotations
 
+import enum
 import json
 import logging
 import os
 import re
+import signal
 import sys
 import time
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 from ddism_lab.config import CONF_DIR, CONF_SOURCE
 
 log = logging.getLogger("ddism_lab")
 
-__all__ = ["main", "table_main", "check_group_overrides", "job_is_complete", "CONF_DIR"]
+__all__ = [
+    "main",
+    "table_main",
+    "check_group_overrides",
+    "precheck",
+    "job_is_complete",
+    "CONF_DIR",
+    "Exit",
+]
 
 #: Marker files written into a job's output folder.
 COMPLETE = "COMPLETE"
@@ -44,23 +70,70 @@ FAILED = "FAILED"
 _PLAIN_VALUE = re.compile(r"^[A-Za-z0-9_.\-/]+$")
 
 
+class Exit(enum.IntEnum):
+    """``ddism-lab``'s exit codes (see the module docstring)."""
+
+    OK = 0
+    NOT_CERTIFIED = 1
+    CONFIG = 2
+    RUN_ERROR = 3
+    TOO_LARGE = 4
+    INTERRUPTED = 130
+    TERMINATED = 143
+
+
 class JobFailed(RuntimeError):
-    """A multirun job raised; the sweep goes on and exits non-zero at the end."""
+    """A multirun job in another process failed; the sweep goes on and exits non-zero."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread like Ctrl-C so every stage unwinds and cleans up."""
+
+
+#: Exit codes of the jobs of the current invocation (a sweep exits with the largest).
+_JOB_CODES: list[int] = []
+_MAIN_PID = os.getpid()
 
 
 # ------------------------------------------------------------------------------ pre-checks
-def check_group_overrides(argv: Sequence[str], conf_dir: str | Path = CONF_DIR) -> str | None:
+def _search_dirs(config_dir: str | None, overrides: Sequence[str]) -> list[Path]:
+    """The config tree, ``--config-dir`` and the file entries of ``hydra.searchpath=[...]``."""
+    dirs = [Path(CONF_DIR)]
+    if config_dir:
+        dirs.append(Path(config_dir).expanduser().resolve())
+    for arg in overrides:
+        key, _, value = arg.partition("=")
+        if key.lstrip("+~") != "hydra.searchpath":
+            continue
+        for entry in value.strip("[]").split(","):
+            entry = entry.strip().strip("'\"")
+            if entry.startswith("pkg://"):
+                try:
+                    from importlib.resources import files
+
+                    dirs.append(Path(str(files(entry[6:].replace("/", ".")))))
+                except (ModuleNotFoundError, TypeError, ValueError):
+                    continue
+            elif entry:
+                dirs.append(Path(entry.removeprefix("file://")).expanduser().resolve())
+    return dirs
+
+
+def check_group_overrides(
+    argv: Sequence[str], conf_dir: str | Path | Sequence[str | Path] = CONF_DIR
+) -> str | None:
     """Return an error message if an override selects a config-group option that does not exist.
 
     Hydra reports a missing option too, but with its whole search path; this gives one line that
-    names the key and lists the options (and, for ``topology``, the builders that exist).
+    names the key and lists the options of every searched tree (and, for ``topology``, the
+    builders that exist). ``group=null`` is refused (a run needs every group).
 
     Parameters
     ----------
     argv : sequence of str
         Command-line arguments (flags are ignored; sweep values ``a,b`` are checked one by one).
-    conf_dir : path
-        The config tree.
+    conf_dir : path or sequence of paths
+        The config trees searched (the repository's, ``--config-dir``, ``hydra.searchpath``).
 
     Returns
     -------
@@ -72,27 +145,118 @@ def check_group_overrides(argv: Sequence[str], conf_dir: str | Path = CONF_DIR) 
     True
     >>> print(check_group_overrides(["topology=hypercube"]))  # doctest: +ELLIPSIS
     topology=hypercube: no such option in conf/topology/; known: binary_tree, ...
+    >>> print(check_group_overrides(["topology=null"]))  # doctest: +ELLIPSIS
+    topology=null: a run needs a topology; choose one of: binary_tree, ...
     """
-    conf = Path(conf_dir)
+    trees = [Path(conf_dir)] if isinstance(conf_dir, str | Path) else [Path(c) for c in conf_dir]
     for arg in argv:
         if arg.startswith("-") or "=" not in arg:
             continue
         key, value = arg.split("=", 1)
         key = key.lstrip("+~").split("@", 1)[0]
-        if not key or "." in key or not (conf / key).is_dir():
+        groups = [t / key for t in trees if (t / key).is_dir()]
+        if not key or "." in key or key.startswith("hydra") or not groups:
             continue
+        known = sorted({p.stem for g in groups for p in g.glob("*.yaml")})
         for option in value.split(","):
             option = option.strip()
-            if not option or option == "null" or not _PLAIN_VALUE.match(option):
+            if option == "null" or (not option and value.strip() == ""):
+                if key == "local":
+                    continue
+                return f"{key}={value}: a run needs a {key}; choose one of: {', '.join(known)}"
+            if not option or not _PLAIN_VALUE.match(option):
                 continue
-            if not (conf / key / f"{option}.yaml").is_file():
-                known = sorted(p.stem for p in (conf / key).glob("*.yaml"))
-                msg = f"{key}={option}: no such option in conf/{key}/; known: {', '.join(known)}"
+            if not any((g / f"{option}.yaml").is_file() for g in groups):
+                where = "conf" if len(trees) == 1 else "conf (and the --config-dir/searchpath trees)"
+                msg = f"{key}={option}: no such option in {where}/{key}/; known: {', '.join(known)}"
                 if key == "topology":
                     from ddism_lab.topology import TOPOLOGIES
 
                     msg += f" (topology builders: {', '.join(TOPOLOGIES)})"
                 return msg
+    return None
+
+
+def _composition_message(exc: BaseException) -> str:
+    """One line from Hydra's composition error (the key named, Hydra's search path dropped)."""
+    text = str(exc).strip()
+    cause = exc.__cause__ or exc.__context__
+    first = text.splitlines()[0] if text else type(exc).__name__
+    if cause is not None and str(cause).strip():
+        lines = [ln.strip() for ln in str(cause).strip().splitlines() if ln.strip()]
+        key = next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("full_key:")), "")
+        detail = lines[0]
+        if key and key not in detail:
+            detail = f"{key}: {detail}"
+        return f"{first.rstrip('.')}: {detail}"
+    if "Could not find" in first or "Could not load" in first:
+        first = first.split("\n")[0]
+    return first
+
+
+def precheck(argv: Sequence[str]) -> str | None:
+    """Compose every job of the command line outside Hydra's run; one line on the first error.
+
+    The group options are checked first (:func:`check_group_overrides`); then each sweep value
+    is composed once (the first value of every other swept key), so a wrong type, an unknown
+    key in a file or an unparsable override is refused before any folder is made.
+    """
+    from hydra._internal.utils import get_args_parser
+
+    try:
+        args = get_args_parser().parse_args(list(argv))
+    except SystemExit:  # argparse printed its message
+        return "could not parse the command line (see ddism-lab --help)"
+    if args.help or args.hydra_help or args.info or args.shell_completion or args.config_path:
+        return None
+    overrides = list(args.overrides)
+    err = check_group_overrides(overrides, _search_dirs(args.config_dir, overrides))
+    if err:
+        return err
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    try:
+        parsed = OverridesParser.create().parse_overrides(overrides)
+    except Exception as exc:  # noqa: BLE001 - Hydra's parse error, reported in one line
+        return _composition_message(exc)
+    variants: list[list[str]] = []
+    base = []
+    sweeps = []
+    for ov in parsed:
+        if ov.is_sweep_override() and ov.is_discrete_sweep():
+            key = ov.get_key_element()
+            values = [f"{key}={v}" for v in ov.sweep_string_iterator()]
+            base.append(values[0])
+            sweeps.append((len(base) - 1, values))
+        elif ov.is_sweep_override():
+            return None  # a range/interval sweep: left to the sweeper
+        else:
+            base.append(f"{ov.get_key_element()}={ov.get_value_element_as_str()}")
+    variants.append(base)
+    for pos, values in sweeps:
+        for v in values[1:]:
+            variants.append([*base[:pos], v, *base[pos + 1 :]])
+    extra = []
+    if args.config_dir:
+        have = [o for o in base if o.split("=", 1)[0].lstrip("+") == "hydra.searchpath"]
+        entry = f"file://{Path(args.config_dir).expanduser().resolve()}"
+        if not have:
+            extra = [f"hydra.searchpath=[{entry}]"]
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    for variant in variants:
+        ov = [o for o in variant if not o.startswith("hydra.searchpath")] + extra + [
+            o for o in variant if o.startswith("hydra.searchpath")
+        ]
+        GlobalHydra.instance().clear()
+        try:
+            with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+                compose(args.config_name or "config", overrides=ov, return_hydra_config=True)
+        except Exception as exc:  # noqa: BLE001 - any composition error: one line
+            return _composition_message(exc)
+        finally:
+            GlobalHydra.instance().clear()
     return None
 
 
@@ -154,15 +318,19 @@ def _config_difference(out: Path, plain: dict) -> list[str]:
     return [k for k in _diff_keys(stored, dict(plain)) if k != "resume"]
 
 
+def _write_marker(out: Path, name: str, text: str) -> None:
+    tmp = out / f".{name}.{os.getpid()}.tmp"
+    tmp.write_text(text.rstrip() + "\n")
+    os.replace(tmp, out / name)
+
+
 def _mark_failed(out: Path | None, reason: str) -> None:
     if out is None:
         return
     try:
         out.mkdir(parents=True, exist_ok=True)
         (out / COMPLETE).unlink(missing_ok=True)
-        tmp = out / (FAILED + ".tmp")
-        tmp.write_text(reason.rstrip() + "\n")
-        os.replace(tmp, out / FAILED)
+        _write_marker(out, FAILED, reason)
     except OSError:  # pragma: no cover - a read-only folder must not hide the real error
         pass
 
@@ -182,7 +350,7 @@ def _log_to_files(text: str) -> None:
 
 
 def _write_timings(out: Path, job_wall_s: float, metrics: dict) -> None:
-    from ddism_lab.pipeline import write_json_atomic
+    from ddism_lab.util import write_json_atomic
 
     write_json_atomic(
         out / "timings.json",
@@ -198,54 +366,89 @@ def _write_timings(out: Path, job_wall_s: float, metrics: dict) -> None:
     )
 
 
-def _config_error(out: Path | None, exc: BaseException) -> NoReturn:
-    msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-    _mark_failed(out, f"config error: {msg}")
-    print(f"ddism-lab: config error: {msg}", file=sys.stderr)
-    raise SystemExit(2)
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _classify(exc: BaseException) -> tuple[Exit, str]:
+    """Exit code and one-line reason of whatever ended a job."""
+    from ddism_lab.config import CONFIG_ERRORS
+    from ddism_lab.errors import TooLargeError
+
+    if isinstance(exc, Terminated):
+        return Exit.TERMINATED, "terminated (SIGTERM)"
+    if isinstance(exc, KeyboardInterrupt):
+        return Exit.INTERRUPTED, "interrupted"
+    if isinstance(exc, TooLargeError):
+        return Exit.TOO_LARGE, f"too large: {_one_line(exc)}"
+    if isinstance(exc, MemoryError):
+        return Exit.TOO_LARGE, f"out of memory: {_one_line(exc)}"
+    if isinstance(exc, CONFIG_ERRORS):
+        return Exit.CONFIG, f"config error: {_one_line(exc)}"
+    return Exit.RUN_ERROR, f"error: {type(exc).__name__}: {_one_line(exc)}"
+
+
+def _fail(out: Path | None, exc: BaseException, multirun: bool) -> None:
+    """Mark the folder FAILED, print one line, end the workers; exit (or record, in a sweep)."""
+    from ddism_lab.parallel import shutdown_workers
+
+    code, reason = _classify(exc)
+    shutdown_workers(kill=True)
+    trace = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+    _log_to_files(f"[ddism_lab] run failed ({int(code)}): {reason}\n{trace}")
+    _mark_failed(out, f"{reason}\n\nexit code {int(code)}\n\n{trace}")
+    where = f" [{out}]" if out is not None else ""
+    print(f"ddism-lab: {reason}{where}", file=sys.stderr, flush=True)
+    interrupted = code in (Exit.INTERRUPTED, Exit.TERMINATED)
+    if multirun and not interrupted:
+        if os.getpid() != _MAIN_PID:  # a launcher's worker process: Hydra carries the failure
+            raise JobFailed(f"{out}: {reason}") from None
+        _JOB_CODES.append(int(code))
+        return
+    raise SystemExit(int(code)) from None
 
 
 # ------------------------------------------------------------------------------ Hydra task
 def _hydra_main(cfg: Any) -> float | None:
-    from ddism_lab.config import CONFIG_ERRORS, to_plain, validate_config
+    from ddism_lab.config import to_plain, validate_config
 
     t0 = time.perf_counter()
     out = _job_dir()
     multirun = _is_multirun()
     try:
         settings = validate_config(cfg)
-    except CONFIG_ERRORS as exc:
-        _config_error(out, exc)
-    if settings.resume and out is not None and job_is_complete(out):
-        diff = _config_difference(out, to_plain(cfg))
-        if not diff:
-            print(f"ddism-lab: skipped (complete): {out}")
-            return json.loads((out / "metrics.json").read_text()).get("kappa")
-        shown = ", ".join(diff[:5]) + (", ..." if len(diff) > 5 else "")
-        print(f"ddism-lab: re-running {out}: its stored config differs in {shown}")
+        if settings.resume and out is not None and job_is_complete(out):
+            diff = _config_difference(out, to_plain(cfg))
+            if not diff:
+                print(f"ddism-lab: skipped (complete): {out}")
+                return json.loads((out / "metrics.json").read_text()).get("kappa")
+            shown = ", ".join(diff[:5]) + (", ..." if len(diff) > 5 else "")
+            print(f"ddism-lab: re-running {out}: its stored config differs in {shown}")
+        from ddism_lab.pipeline import failure_reason, run
 
-    from ddism_lab.pipeline import failure_reason, run
+        if out is not None:  # a stale marker of an earlier attempt
+            (out / FAILED).unlink(missing_ok=True)
+            (out / COMPLETE).unlink(missing_ok=True)
+        import inspect
 
-    if out is not None:  # a stale marker of an earlier attempt
-        (out / FAILED).unlink(missing_ok=True)
-    try:
-        result = run(cfg)
-    except CONFIG_ERRORS as exc:
-        _config_error(out, exc)
-    except Exception as exc:  # noqa: BLE001 - reported in one line, traceback in the log
-        reason = f"{type(exc).__name__}: {exc}".strip().splitlines()[0]
-        trace = traceback.format_exc()
-        log.error("run failed: %s", reason)
-        _log_to_files(trace)
-        _mark_failed(out, f"{reason}\n\n{trace}")
-        where = f" (traceback in {out / FAILED})" if out is not None else ""
-        print(f"ddism-lab: error: {reason}{where}", file=sys.stderr)
-        if multirun:
-            raise JobFailed(f"{out}: {reason}") from None
-        raise SystemExit(1) from None
-    m = result.metrics
-    if result.out_dir is not None:
-        _write_timings(Path(result.out_dir), time.perf_counter() - t0, m)
+        # COMPLETE is this module's to write, after timings.json (older pipelines write it)
+        kw = {"mark_complete": False} if "mark_complete" in inspect.signature(run).parameters else {}
+        result = run(cfg, **kw)
+        m = result.metrics
+        if result.out_dir is not None:
+            done = Path(result.out_dir)
+            (done / COMPLETE).unlink(missing_ok=True)
+            _write_timings(done, time.perf_counter() - t0, m)
+            _write_marker(done, COMPLETE, "ok")  # last, after every other artefact
+    except BaseException as exc:  # noqa: BLE001 - every ending is marked
+        if isinstance(exc, SystemExit):
+            raise
+        _fail(out, exc, multirun)
+        return None
+    from ddism_lab.parallel import shutdown_workers
+
+    shutdown_workers()
     print(
         f"ddism-lab: {m['experiment']} N={m['N']} certified={m['certified']} "
         f"kappa={m['kappa']:.4g} (paper {m['paper'].get('kappa', 'n/a')}) "
@@ -254,21 +457,64 @@ def _hydra_main(cfg: Any) -> float | None:
     )
     reason = failure_reason(result)
     if reason:
-        print(f"ddism-lab: FAILED: {reason}", file=sys.stderr)
+        print(f"ddism-lab: not certified: {reason}", file=sys.stderr)
         if not multirun:
-            raise SystemExit(1)
+            raise SystemExit(int(Exit.NOT_CERTIFIED))
+        _JOB_CODES.append(int(Exit.NOT_CERTIFIED))
     return m["kappa"]
 
 
-def main() -> None:
-    """``ddism-lab``: compose ``conf/`` with Hydra and run one experiment (or a sweep with -m)."""
-    err = check_group_overrides(sys.argv[1:])
-    if err:
-        print(f"ddism-lab: config error: {err}", file=sys.stderr)
-        raise SystemExit(2)
-    import hydra
+def _on_sigterm(signum: int, frame: Any) -> None:
+    raise Terminated()
 
-    hydra.main(version_base="1.3", config_path=CONF_SOURCE, config_name="config")(_hydra_main)()
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """``ddism-lab``: compose the config with Hydra and run one experiment (or a sweep with -m).
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        The arguments (default ``sys.argv[1:]``); for calling the CLI in-process.
+
+    Raises
+    ------
+    SystemExit
+        With the codes of :class:`Exit` (0 is returned normally).
+    """
+    args = list(sys.argv[1:] if argv is None else argv)
+    _JOB_CODES.clear()
+    old_term = signal.getsignal(signal.SIGTERM)
+    old_argv = sys.argv
+    try:
+        signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # pragma: no cover - not the main thread
+        old_term = None
+    try:
+        err = precheck(args)
+        if err:
+            print(f"ddism-lab: config error: {err}", file=sys.stderr)
+            raise SystemExit(int(Exit.CONFIG))
+        import hydra
+        from hydra.core.global_hydra import GlobalHydra
+
+        GlobalHydra.instance().clear()
+        sys.argv = [old_argv[0] if old_argv else "ddism-lab", *args]
+        hydra.main(version_base="1.3", config_path=CONF_SOURCE, config_name="config")(
+            _hydra_main
+        )()
+    except KeyboardInterrupt as exc:  # outside a job (composition, launch)
+        from ddism_lab.parallel import shutdown_workers
+
+        shutdown_workers(kill=True)
+        code, reason = _classify(exc)
+        print(f"ddism-lab: {reason}", file=sys.stderr)
+        raise SystemExit(int(code)) from None
+    finally:
+        sys.argv = old_argv
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+    if _JOB_CODES and max(_JOB_CODES):
+        raise SystemExit(max(_JOB_CODES))
 
 
 def table_main(argv: list[str] | None = None) -> int:

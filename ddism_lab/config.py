@@ -47,10 +47,12 @@ from ddism_lab.design.algorithm import DesignSettings
 from ddism_lab.design.ism import ISMSettings, ISMSettingsError
 from ddism_lab.design.iss import FORMULATIONS, OBJECTIVES, ISSSettings, ISSSettingsError
 from ddism_lab.design.verify import VerifySettings
-from ddism_lab.util import to_plain
+from ddism_lab.errors import ConfigError, TooLargeError
+from ddism_lab.util import to_plain, unknown_key_message
 
 __all__ = [
     "ConfigError",
+    "TooLargeError",
     "RunSettings",
     "ParallelSettings",
     "validate_config",
@@ -85,8 +87,6 @@ CONF_DIR = str(_REPO_CONF if IN_CHECKOUT else _WHEEL_CONF)
 CONF_SOURCE = CONF_DIR if IN_CHECKOUT else "pkg://ddism_lab.conf"
 
 
-class ConfigError(ValueError):
-    """A config value is wrong; the message names the key and how to fix it."""
 
 
 BACKENDS = ("loky", "threading", "sequential", "dask")
@@ -129,7 +129,6 @@ DataConf = _schema_of(
     CollectionSettings,
     "Schema of the ``data`` group (the fields of :class:`ddism_lab.data.CollectionSettings`).",
 )
-_DATA_DEFAULTS = dict(vars(DataConf()))
 
 
 @dataclass
@@ -156,29 +155,34 @@ class DesignConf:
     tune_samples: int = 8
 
 
-@dataclass
-class ISMConf:
-    """Schema of the ``ism`` group (Lemmas 1 and 3)."""
-
-    c_rule: str = "fixed"
-    C: Any = None  # m x n matrix (list of rows); shape checked by validate_config
-    theta_margin: float = 0.005
-    boundary_layer: float = 0.0
-    b_estimator: str = "lemma"
-    region: float = 0.0
-    region_safety: float = 5.0
-    theta_rule: str = "paper"
+ISMConf = _schema_of(
+    "ISMConf",
+    ISMSettings,
+    "Schema of the ``ism`` group (the fields of :class:`ddism_lab.design.ism.ISMSettings`).",
+)
 
 
-@dataclass
-class ParallelConf:
-    """Schema of the ``parallel`` group."""
+@dataclass(frozen=True)
+class ParallelSettings:
+    """How shards are executed (the ``parallel`` config group; also its schema's fields).
+
+    ``n_jobs``: ``-1`` (all cores) or a positive integer, clipped to the cores by
+    :func:`validate_config` (with a warning) and to the number of shards by
+    :func:`ddism_lab.parallel.execute`.
+    """
 
     backend: str = "loky"
     n_jobs: int = 2
     shard_size: int | None = None
     address: str | None = None
     progress: bool = True
+
+
+ParallelConf = _schema_of(
+    "ParallelConf",
+    ParallelSettings,
+    "Schema of the ``parallel`` group (the fields of :class:`ParallelSettings`).",
+)
 
 
 @dataclass
@@ -233,24 +237,43 @@ def register_configs() -> None:
     ConfigStore.instance().store(group="schema", name="ddism", node=RootConf, package="_global_")
 
 
+def _unique_suffix() -> str:
+    """A short token unique to this launch (cached per config, like Hydra's ``now``)."""
+    import secrets
+
+    return f"{secrets.token_hex(3)}"
+
+
+def register_resolvers() -> None:
+    """``${ddism_unique:}``: the run folder's unique suffix (``conf/config.yaml``'s ``hydra.run``).
+
+    Cached per config (``use_cache``), so a sweep's jobs share their sweep folder while two
+    launches in the same second get different folders.
+    """
+    from omegaconf import OmegaConf
+
+    if not OmegaConf.has_resolver("ddism_unique"):
+        OmegaConf.register_new_resolver("ddism_unique", _unique_suffix, use_cache=True)
+
+
 register_configs()
+register_resolvers()
 
 
 # ---------------------------------------------------------------------------------- settings
 @dataclass(frozen=True)
-class ParallelSettings:
-    """How shards are executed (the ``parallel`` config group)."""
-
-    backend: str = "loky"
-    n_jobs: int = 2
-    shard_size: int | None = None
-    address: str | None = None
-    progress: bool = True
-
-
-@dataclass(frozen=True)
 class RunSettings:
-    """Everything a run needs, validated."""
+    """Everything a run needs, validated once (:func:`validate_config`).
+
+    The plain sections (``plant``, ``dictionary``, ``topology``, ``sim``, ``logger``) are kept
+    as they were configured; the built objects beside them are what the stages use, so no stage
+    parses the config again: ``plant_spec`` (:class:`~ddism_lab.plant.PlantSpec`),
+    ``dictionary_spec`` (:class:`~ddism_lab.dictionary.Dictionary`), ``interconnection``
+    (:class:`~ddism_lab.topology.Interconnection`), ``sim_settings``
+    (:class:`~ddism_lab.simulate.SimSettings`, ``None`` without a ``sim`` section) and
+    ``logger_spec`` (the checked ``logger`` options). ``sim["enabled"]`` is always filled in
+    (from ``sim_settings``), so ``settings.sim.get("enabled")`` and the simulator agree.
+    """
 
     seed: int
     plant: dict
@@ -267,6 +290,14 @@ class RunSettings:
     paper: dict = field(default_factory=dict)
     resume: bool = False
     n_features: int = 0
+    tune_kappa: bool = False
+    tune_samples: int = 8
+    plant_spec: Any = None
+    dictionary_spec: Any = None
+    interconnection: Any = None
+    sim_settings: Any = None
+    logger_spec: Any = None
+    memory: Any = None
 
 
 def _num(
@@ -306,7 +337,7 @@ def _section(cfg: Mapping, key: str) -> dict:
     return dict(sec)
 
 
-def _check_topology(topo: dict, n_states: int) -> None:
+def _check_topology(topo: dict, n_states: int):
     """Name, size, weight, pattern shape and parameters of the ``topology`` group."""
     from ddism_lab.topology import TOPOLOGIES, TopologyError, build_topology
 
@@ -334,6 +365,8 @@ def _check_topology(topo: dict, n_states: int) -> None:
                 f"topology.pattern has shape {p.shape}; it must be (n, n) = "
                 f"({n_states}, {n_states}) for plant.f with {n_states} states"
             )
+        if not np.all(np.isfinite(p)):
+            raise ConfigError("topology.pattern contains NaN or inf; every entry must be finite")
     params = topo.get("params") or {}
     if not isinstance(params, Mapping):
         raise ConfigError(f"topology.params must be a mapping, got {params!r}")
@@ -346,22 +379,32 @@ def _check_topology(topo: dict, n_states: int) -> None:
     try:
         n = topo.get("n_subsystems")
         w = topo.get("weight")
-        build_topology(
+        return build_topology(
             key, None if n is None else int(n), None if w is None else float(w), **dict(params)
         )
     except TopologyError as exc:
         raise ConfigError(str(exc)) from None
 
 
-def _check_sim(sim: dict) -> None:
-    """``sim.dt <= sim.control_period`` (both > 0) when the simulator is enabled."""
-    if not sim or not sim.get("enabled", False):
-        return
-    dt = _num(sim, "dt", "sim", positive=True) if sim.get("dt") is not None else None
-    period = sim.get("control_period")
-    if period is not None:
-        period = _num(sim, "control_period", "sim", positive=True)
-    if dt is not None and period is not None and dt > period:
+def _check_sim(sim: dict) -> Any:
+    """The simulator's settings of the ``sim`` group (``None`` when there is no group).
+
+    Enabled or not, the group is checked by :meth:`ddism_lab.simulate.SimSettings.from_config`;
+    when enabled, ``sim.dt <= sim.control_period`` and both no larger than the shortest
+    scenario horizon (one step over the whole horizon is no simulation).
+    """
+    if not sim:
+        return None
+    if sim.get("kind") == "none":  # `sim=none`: nothing else is read
+        sim = {k: v for k, v in sim.items() if k not in ("kind", "decimate")}
+    enabled = sim.get("enabled", True)
+    if not isinstance(enabled, bool):
+        raise ConfigError(f"sim.enabled must be true or false, got {enabled!r}")
+    for key in ("dt", "control_period"):
+        if sim.get(key) is not None:
+            _num(sim, key, "sim", positive=True)
+    dt, period = sim.get("dt"), sim.get("control_period")
+    if enabled and dt is not None and period is not None and dt > period:
         raise ConfigError(
             f"sim.dt={dt:g} must be <= sim.control_period={period:g} (the integrator cannot "
             "step over a control update); lower sim.dt or raise sim.control_period"
@@ -369,11 +412,23 @@ def _check_sim(sim: dict) -> None:
     try:  # the simulator's own checks of the whole group, when it is importable
         from ddism_lab.simulate import SimConfigError, SimSettings
     except ImportError:  # pragma: no cover - the simulator is optional here
-        return
+        return None
     try:
-        SimSettings.from_config(sim)
+        settings = SimSettings.from_config(sim)
     except SimConfigError as exc:
+        if not enabled:  # a disabled group is not the simulator's business yet
+            return None
         raise ConfigError(str(exc)) from None
+    if enabled and settings.scenarios:
+        short = min(settings.scenarios, key=lambda sc: sc.horizon)
+        step = max(settings.dt, settings.control_period or settings.dt)
+        if step > short.horizon:
+            which = "sim.control_period" if step != settings.dt else "sim.dt"
+            raise ConfigError(
+                f"{which}={step:g} must be <= the shortest horizon (scenario {short.name!r}: "
+                f"{short.horizon:g} s); lower {which} (e.g. {which}={short.horizon / 1000:g})"
+            )
+    return settings
 
 
 def _check_rank_condition(T: int, z: int, dictionary: dict, design: DesignSettings) -> None:
@@ -432,13 +487,123 @@ def _portable_region(data_s: CollectionSettings, ism_s: ISMSettings) -> ISMSetti
     return ism_s
 
 
+#: Range rules of the numeric fields read by :func:`_fields` (defaults come from the schemas).
+_RULES: dict[str, dict[str, Any]] = {
+    "data.T": {"integer": True, "minimum": 2},
+    "data.tau": {"positive": True},
+    "data.amplitude": {"minimum": 0},
+    "data.x0_amplitude": {"minimum": 0},
+    "data.internal_amplitude": {"minimum": 0},
+    "data.substeps": {"integer": True, "minimum": 1},
+    "data.prbs_hold": {"integer": True, "minimum": 1},
+    "data.noise_std": {"minimum": 0},
+    "data.savgol_window": {"integer": True, "minimum": 3},
+    "data.savgol_order": {"integer": True, "minimum": 1},
+    "design.kappa": {"positive": True},
+    "design.mu": {"positive": True},
+    "design.lmi_margin": {"positive": True},
+    "design.cond_cap": {"positive": True},
+    "design.rank_tol": {"positive": True},
+    "design.residual_tol": {"positive": True},
+    "design.eq_tol": {"positive": True},
+    "design.b_tol": {"positive": True},
+    "design.max_iter": {"integer": True, "minimum": 1},
+    "design.max_rounds": {"integer": True, "minimum": 1},
+    "design.T_growth": {"minimum": 1.0},
+    "design.gain_weight": {"minimum": 0},
+    "design.tune_samples": {"integer": True, "minimum": 1},
+    "ism.theta_margin": {"positive": True},
+    "ism.boundary_layer": {"minimum": 0},
+    "ism.region": {"minimum": 0},
+    "ism.region_safety": {"minimum": 1},
+    "parallel.n_jobs": {"integer": True},
+    "parallel.shard_size": {"integer": True, "minimum": 1},
+}
+_PLANT_KEYS = ("f", "B", "gamma", "gamma_bound", "name")
+
+
+def _fields(section: dict, where: str, schema: type) -> dict[str, Any]:
+    """Every field of ``schema`` read from ``section`` with the schema's default (one source).
+
+    Unknown keys are refused (closed schema, also against ``+key=value``); numbers follow
+    :data:`_RULES`; strings and booleans are type-checked.
+    """
+    from dataclasses import MISSING, fields
+
+    names = [f.name for f in fields(schema)]
+    for key in section:
+        if key not in names:
+            raise ConfigError(unknown_key_message(where, str(key), names))
+    out: dict[str, Any] = {}
+    for f in fields(schema):
+        default = f.default if f.default is not MISSING else None
+        v = section.get(f.name, default)
+        if v == "???":
+            raise ConfigError(f"{where}.{f.name} is missing; set it, e.g. {where}.{f.name}=...")
+        if v is None:
+            if default is not None and "None" not in str(f.type):
+                raise ConfigError(f"{where}.{f.name} must not be null (default: {default!r})")
+            out[f.name] = None
+        elif isinstance(default, bool):
+            if not isinstance(v, bool):
+                raise ConfigError(f"{where}.{f.name} must be true or false, got {v!r}")
+            out[f.name] = v
+        elif isinstance(default, str):
+            if not isinstance(v, str):
+                raise ConfigError(f"{where}.{f.name} must be a string, got {v!r}")
+            out[f.name] = v
+        elif f"{where}.{f.name}" in _RULES or isinstance(default, int | float):
+            out[f.name] = _num({f.name: v}, f.name, where, **_RULES.get(f"{where}.{f.name}", {}))
+        else:
+            out[f.name] = v
+    return out
+
+
+def _matrix(value: Any, key: str, shape: tuple[int, int], hint: str = "") -> tuple:
+    """A finite ``shape`` matrix from a list of rows, or a one-line error naming ``key``."""
+    rows = value if isinstance(value, list | tuple) else None
+    if rows is None or not rows or not all(isinstance(r, list | tuple) for r in rows):
+        raise ConfigError(
+            f"{key} must be a matrix written as a list of rows, e.g. {key}="
+            f"[{', '.join(['[' + ', '.join(['1.0'] * shape[1]) + ']'] * shape[0])}], got "
+            f"{value!r}{hint}"
+        )
+    try:
+        a = np.asarray(rows, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{key} must hold numbers in rows of equal length, got {value!r}{hint}") from None
+    if a.shape != shape:
+        raise ConfigError(f"{key} has shape {a.shape}; it must be {shape}{hint}")
+    if not np.all(np.isfinite(a)):
+        raise ConfigError(f"{key} contains NaN or inf; every entry must be finite")
+    return tuple(tuple(float(v) for v in row) for row in a)
+
+
+def _check_memory(N: int, n: int, m: int, z: int, data_s: CollectionSettings,
+                  par_s: ParallelSettings) -> Any:
+    """Refuse sizes whose up-front estimate exceeds the available memory (:class:`TooLargeError`)."""
+    from ddism_lab.parallel import available_memory, estimate_design_memory
+
+    est = estimate_design_memory(N, n, m, z, data_s.T, n_jobs=par_s.n_jobs,
+                                 shard_size=par_s.shard_size, extended=True)
+    avail = available_memory()
+    if est.total > avail or est.largest > avail:
+        raise TooLargeError(
+            f"topology.n_subsystems={N}, data.T={data_s.T}, z={z}: the design needs "
+            f"{est.describe()} but {avail / 1e9:.3g} GB are available; lower "
+            "topology.n_subsystems, data.T or the dictionary size (or parallel.shard_size)"
+        )
+    return est
+
+
 def validate_config(cfg: Any) -> RunSettings:
-    """Check the composed config and build the settings objects.
+    """Check the composed config and build the settings objects (once, for every stage).
 
     Parameters
     ----------
     cfg : DictConfig or dict
-        The composed config.
+        The composed config (or a plain dict: missing keys take the schemas' defaults, the
+        same as ``conf/``'s).
 
     Returns
     -------
@@ -447,92 +612,75 @@ def validate_config(cfg: Any) -> RunSettings:
     Raises
     ------
     ConfigError
-        Naming the key, the bad value and the fix.
+        Naming the key, the bad value and the fix; :class:`~ddism_lab.errors.TooLargeError`
+        when the size cannot fit in memory.
     """
+    from dataclasses import fields as dc_fields
+
     from ddism_lab.dictionary import Dictionary, DictionaryError
     from ddism_lab.expressions import ExpressionError
-    from ddism_lab.plant import PlantError, PlantSpec
+    from ddism_lab.plant import Plant, PlantError, PlantSpec
 
     cfg = to_plain(cfg)
     if not isinstance(cfg, Mapping):
         raise ConfigError(f"the config must be a mapping, got {type(cfg).__name__}")
+    known_root = [f.name for f in dc_fields(RootConf)] + ["hydra"]
+    for key in cfg:
+        if key not in known_root:
+            raise ConfigError(unknown_key_message("", str(key), known_root))
     seed = _num(cfg, "seed", "<root>", integer=True, minimum=0, default=0)
     resume = cfg.get("resume", False)
     if not isinstance(resume, bool):
         raise ConfigError(f"resume must be true or false, got {resume!r}")
-    data = _section(cfg, "data")
-    design = _section(cfg, "design")
-    ism = _section(cfg, "ism")
-    par = _section(cfg, "parallel")
+    data = _fields(_section(cfg, "data"), "data", DataConf)
+    design = _fields(_section(cfg, "design"), "design", DesignConf)
+    ism = _fields(_section(cfg, "ism"), "ism", ISMConf)
+    par = _fields(_section(cfg, "parallel"), "parallel", ParallelConf)
+    _fields(_section(cfg, "paths"), "paths", PathsConf)
     topo = _section(cfg, "topology")
-    for name, sec in (("plant", cfg.get("plant")), ("dictionary", cfg.get("dictionary"))):
+    for key in topo:
+        if key not in ("name", "n_subsystems", "weight", "pattern", "params"):
+            raise ConfigError(unknown_key_message(
+                "topology", str(key), ("name", "n_subsystems", "weight", "pattern", "params")))
+    for name in ("plant", "dictionary"):
+        sec = cfg.get(name)
         if not isinstance(sec, Mapping):
-            raise ConfigError(f"{name} must be a config group (e.g. {name}=paper_...), got {sec!r}")
+            raise ConfigError(
+                f"{name} must be a config group (e.g. {name}=paper_...) or a mapping, got {sec!r}"
+            )
+    for key in cfg["plant"]:
+        if key not in _PLANT_KEYS:
+            raise ConfigError(unknown_key_message("plant", str(key), _PLANT_KEYS))
     try:
+        B = cfg["plant"].get("B")
+        if B is not None and not isinstance(B, list | tuple):
+            raise PlantError(
+                f"plant.B must be an n x m matrix written as a list of rows (e.g. "
+                f"plant.B=[[0.0],[1.0]]), got {B!r}"
+            )
         plant = PlantSpec.from_config(cfg["plant"], key="plant")
+        Plant(plant)  # compiles f and gamma: a bad expression fails here, naming its key
         dcfg = dict(cfg["dictionary"])
         dcfg.setdefault("n_states", plant.n_states)
-        n_features = Dictionary.from_config(dcfg, key="dictionary").n_features
+        dictionary = Dictionary.from_config(dcfg, key="dictionary")
+        n_features = dictionary.n_features
     except (PlantError, DictionaryError, ExpressionError) as exc:
         raise ConfigError(str(exc)) from None
-    _check_topology(topo, plant.n_states)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"plant: {exc}") from None
     try:
-        dd = _DATA_DEFAULTS  # the defaults of CollectionSettings (one source)
-        data_s = CollectionSettings(
-            T=_num(data, "T", "data", integer=True, minimum=2),
-            tau=_num(data, "tau", "data", positive=True),
-            excitation=str(data.get("excitation", dd["excitation"])),
-            amplitude=_num(data, "amplitude", "data", minimum=0, default=dd["amplitude"]),
-            x0_amplitude=_num(data, "x0_amplitude", "data", minimum=0, default=dd["x0_amplitude"]),
-            internal_input=str(data.get("internal_input", dd["internal_input"])),
-            internal_amplitude=_num(
-                data, "internal_amplitude", "data", minimum=0, default=dd["internal_amplitude"]
-            ),
-            derivative=str(data.get("derivative", dd["derivative"])),
-            substeps=_num(
-                data, "substeps", "data", integer=True, minimum=1, default=dd["substeps"]
-            ),
-            prbs_hold=_num(
-                data, "prbs_hold", "data", integer=True, minimum=1, default=dd["prbs_hold"]
-            ),
-            noise_std=_num(data, "noise_std", "data", minimum=0, default=dd["noise_std"]),
-            savgol_window=_num(
-                data, "savgol_window", "data", integer=True, minimum=3, default=dd["savgol_window"]
-            ),
-            savgol_order=_num(
-                data, "savgol_order", "data", integer=True, minimum=1, default=dd["savgol_order"]
-            ),
-            precision=str(data.get("precision", dd["precision"])),
-        )
+        data_s = CollectionSettings(**data)
         for key, known in (("formulation", FORMULATIONS), ("objective", OBJECTIVES)):
-            if key in design and design[key] not in known:
+            if design[key] not in known:
                 raise ConfigError(f"design.{key}={design[key]!r}; choose one of {known}")
-        iss = ISSSettings(
-            formulation=str(design.get("formulation", "eliminated")),
-            objective=str(design.get("objective", "max_alpha1")),
-            lmi_margin=_num(design, "lmi_margin", "design", positive=True, default=1e-6),
-            cond_cap=_num(design, "cond_cap", "design", positive=True, default=100.0),
-            rank_tol=_num(design, "rank_tol", "design", positive=True, default=1e-13),
-            residual_tol=_num(design, "residual_tol", "design", positive=True, default=1e-6),
-            max_iter=_num(design, "max_iter", "design", integer=True, minimum=1, default=200),
-            interface=str(design.get("interface", "cvxpy")),
-            robust=bool(design.get("robust", False)),
-            gain_weight=_num(design, "gain_weight", "design", minimum=0, default=0.0),
-        )
-        C = ism.get("C")
-        ism_kw: dict[str, Any] = {}
-        if "C" in ism:  # absent: ISMSettings' default (the paper's [1 1])
-            ism_kw["C"] = None if C is None else tuple(tuple(float(v) for v in row) for row in C)
-        ism_s = ISMSettings(
-            c_rule=str(ism.get("c_rule", "fixed")),
-            theta_margin=_num(ism, "theta_margin", "ism", positive=True, default=0.005),
-            boundary_layer=_num(ism, "boundary_layer", "ism", minimum=0, default=0.0),
-            b_estimator=str(ism.get("b_estimator", "lemma")),
-            region=_num(ism, "region", "ism", minimum=0, default=0.0),
-            region_safety=_num(ism, "region_safety", "ism", minimum=1, default=5.0),
-            theta_rule=str(ism.get("theta_rule", "paper")),
-            **ism_kw,
-        )
+        iss_names = [f.name for f in dc_fields(ISSSettings)]
+        iss = ISSSettings(**{k: design[k] for k in iss_names})
+        C = ism["C"]
+        c_hint = (f" (ism.c_rule={ism['c_rule']!r}; ism.c_rule=pseudo_inverse or transpose "
+                  "computes C_i from B_i for any n and m, or set ism.C=null)")
+        if C is not None:
+            C = _matrix(C, "ism.C", (plant.n_inputs, plant.n_states), c_hint)
+        ism_s = ISMSettings(**{**ism, "C": C})
     except ConfigError:
         raise
     except (DataError, ISSSettingsError, ISMSettingsError) as exc:
@@ -540,43 +688,55 @@ def validate_config(cfg: Any) -> RunSettings:
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"bad value in the config: {exc}") from None
     ism_s = _portable_region(data_s, ism_s)
-    if ism_s.c_rule == "fixed" and ism_s.C is not None:
-        shape = (len(ism_s.C), *{len(row) for row in ism_s.C})
-        if shape != (plant.n_inputs, plant.n_states):
-            raise ConfigError(
-                f"ism.C has shape {shape}; it must be (m, n) = ({plant.n_inputs}, "
-                f"{plant.n_states}) for plant.B"
-            )
     design_s = DesignSettings(
         iss=iss,
         ism=ism_s,
-        verify=VerifySettings(
-            eq_tol=_num(design, "eq_tol", "design", positive=True, default=1e-8),
-            b_tol=_num(design, "b_tol", "design", positive=True, default=1e-6),
-        ),
-        max_rounds=_num(design, "max_rounds", "design", integer=True, minimum=1, default=5),
-        T_growth=_num(design, "T_growth", "design", minimum=1.0, default=2.0),
+        verify=VerifySettings(eq_tol=design["eq_tol"], b_tol=design["b_tol"]),
+        max_rounds=design["max_rounds"],
+        T_growth=design["T_growth"],
     )
     _check_rank_condition(data_s.T, n_features, dict(cfg["dictionary"]), design_s)
-    kappa = _num(design, "kappa", "design", positive=True)
-    mu = _num(design, "mu", "design", positive=True)
-    backend = str(par.get("backend", "loky"))
-    if backend not in BACKENDS:
-        raise ConfigError(f"parallel.backend={backend!r}; choose one of {BACKENDS}")
-    shard = par.get("shard_size")
-    if shard is not None:
-        shard = _num(par, "shard_size", "parallel", integer=True, minimum=1)
-    par_s = ParallelSettings(
-        backend=backend,
-        n_jobs=_num(par, "n_jobs", "parallel", integer=True, default=2),
-        shard_size=shard,
-        address=par.get("address"),
-        progress=bool(par.get("progress", True)),
-    )
-    if par_s.n_jobs == 0:
-        raise ConfigError("parallel.n_jobs must be a positive integer or -1 (all cores), got 0")
+    for key in ("kappa", "mu"):
+        if design[key] is None:
+            raise ConfigError(f"design.{key} is missing")
+    if par["backend"] not in BACKENDS:
+        raise ConfigError(f"parallel.backend={par['backend']!r}; choose one of {BACKENDS}")
+    n_jobs = par["n_jobs"]
+    if n_jobs == 0 or n_jobs < -1:
+        raise ConfigError(
+            f"parallel.n_jobs must be a positive integer or -1 (all cores), got {n_jobs}"
+        )
+    from ddism_lab.parallel import available_cpus
+
+    cpus = available_cpus()
+    if n_jobs > cpus:
+        log.warning("parallel.n_jobs=%d exceeds the %d CPU core(s) available: using %d",
+                    n_jobs, cpus, cpus)
+        par["n_jobs"] = cpus
+    par_s = ParallelSettings(**par)
+    n_sub = topo.get("n_subsystems")
+    if isinstance(n_sub, int) and not isinstance(n_sub, bool) and n_sub >= 1:
+        memory = _check_memory(n_sub, plant.n_states, plant.n_inputs, n_features, data_s, par_s)
+    else:
+        memory = None
+    net = _check_topology(topo, plant.n_states)
+    if memory is None and net is not None:
+        memory = _check_memory(net.n_subsystems, plant.n_states, plant.n_inputs, n_features,
+                               data_s, par_s)
     sim = _section(cfg, "sim")
-    _check_sim(sim)
+    sim_settings = _check_sim(sim)
+    if sim:
+        sim["enabled"] = bool(sim_settings.enabled) if sim_settings is not None else bool(
+            sim.get("enabled", False))
+    logger = _section(cfg, "logger")
+    try:
+        from ddism_lab.recorders.factory import validate_logger_config
+
+        logger_spec = validate_logger_config(logger) if logger else None
+    except ImportError:  # pragma: no cover
+        logger_spec = None
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(str(exc).strip().splitlines()[0]) from None
     return RunSettings(
         seed=seed,
         plant=dict(cfg["plant"]),
@@ -584,15 +744,23 @@ def validate_config(cfg: Any) -> RunSettings:
         topology=topo,
         data=data_s,
         design=design_s,
-        kappa=kappa,
-        mu=mu,
+        kappa=float(design["kappa"]),
+        mu=float(design["mu"]),
         parallel=par_s,
         sim=sim,
-        logger=_section(cfg, "logger"),
+        logger=logger,
         experiment=str(cfg.get("experiment_name", "custom")),
         paper=_section(cfg, "paper"),
         resume=resume,
         n_features=n_features,
+        tune_kappa=bool(design["tune_kappa"]),
+        tune_samples=int(design["tune_samples"]),
+        plant_spec=plant,
+        dictionary_spec=dictionary,
+        interconnection=net,
+        sim_settings=sim_settings,
+        logger_spec=logger_spec,
+        memory=memory,
     )
 
 

@@ -281,7 +281,7 @@ def _output_dir(cfg: Any) -> Path | None:
         return None
 
 
-def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
+def run(cfg: Any, out_dir: str | Path | None = None, *, mark_complete: bool = True) -> RunResult:
     """Run one experiment: validate, design (Algorithm 1), compose, write artefacts.
 
     Parameters
@@ -290,6 +290,8 @@ def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
         The composed config (see ``conf/``).
     out_dir : path, optional
         Where artefacts go; defaults to Hydra's run directory, or no files when neither.
+    mark_complete : bool
+        Write ``COMPLETE`` at the end (the CLI passes False and writes it itself, last).
 
     Returns
     -------
@@ -384,7 +386,8 @@ def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
     )
     if out is not None:
         write_json_atomic(out / "metrics.json", metrics)
-        (out / "COMPLETE").write_text("ok\n")
+        if mark_complete:
+            (out / "COMPLETE").write_text("ok\n")
     return RunResult(metrics, block, cert, network, NetworkCLF(block.P), out, reports)
 
 

@@ -171,8 +171,10 @@ def test_validation_of_a_plain_dict_without_hydra():
     }
     s = validate_config(cfg)
     assert s.kappa == 1.0 and s.parallel.n_jobs == 2 and s.n_features == 9
-    with pytest.raises(ConfigError, match="design.kappa is missing"):
-        validate_config({**cfg, "design": {"mu": 1.0}})
+    # a missing key takes the schema's default, the same as conf/'s
+    assert validate_config({**cfg, "design": {"mu": 1.0}}).kappa == 1.0
+    with pytest.raises(ConfigError, match="plant must be a config group"):
+        validate_config({k: v for k, v in cfg.items() if k != "plant"})
 
 
 def test_config_errors_cover_the_builders():
