@@ -58,6 +58,7 @@ __all__ = [
     "table_main",
     "check_group_overrides",
     "precheck",
+    "run_job",
     "job_is_complete",
     "CONF_DIR",
     "Exit",
@@ -215,10 +216,14 @@ def precheck(argv: Sequence[str]) -> str | None:
         return err
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    try:
-        parsed = OverridesParser.create().parse_overrides(overrides)
-    except Exception as exc:  # noqa: BLE001 - Hydra's parse error, reported in one line
-        return _composition_message(exc)
+    parser = OverridesParser.create()
+    parsed = []
+    for arg in overrides:
+        try:
+            parsed += parser.parse_overrides([arg])
+        except Exception as exc:  # noqa: BLE001 - Hydra's parse error, reported in one line
+            msg = _one_line(exc).split(": ", 1)[-1]
+            return f"cannot parse the override {arg!r}: {msg} (quote values with brackets or spaces)"
     variants: list[list[str]] = []
     base = []
     sweeps = []
@@ -411,11 +416,20 @@ def _fail(out: Path | None, exc: BaseException, multirun: bool) -> None:
 
 # ------------------------------------------------------------------------------ Hydra task
 def _hydra_main(cfg: Any) -> float | None:
+    return run_job(cfg, _job_dir(), multirun=_is_multirun())
+
+
+def run_job(cfg: Any, out: Path | None, *, multirun: bool = False) -> float | None:
+    """One ``ddism-lab`` job on a composed config, writing into ``out``.
+
+    Validates, runs the pipeline, writes ``timings.json`` and then ``COMPLETE``; whatever ends
+    the job otherwise is marked ``FAILED`` in ``out`` with one console line and the exit code
+    of :class:`Exit` (raised as :class:`SystemExit`; recorded instead in a sweep, which goes
+    on). Returns the network's kappa.
+    """
     from ddism_lab.config import to_plain, validate_config
 
     t0 = time.perf_counter()
-    out = _job_dir()
-    multirun = _is_multirun()
     try:
         settings = validate_config(cfg)
         if settings.resume and out is not None and job_is_complete(out):
