@@ -765,21 +765,18 @@ def validate_config(cfg: Any) -> RunSettings:
 
 
 def _config_errors() -> tuple[type[Exception], ...]:
-    from ddism_lab.dictionary import DictionaryError
-    from ddism_lab.expressions import ExpressionError
-    from ddism_lab.plant import PlantError
+    """:class:`~ddism_lab.errors.ConfigurationError` plus the classes not yet moved there."""
+    from ddism_lab.errors import ConfigurationError
     from ddism_lab.topology import TopologyError
 
-    return (
-        ConfigError,
-        DataError,
-        ISSSettingsError,
-        ISMSettingsError,
-        TopologyError,
-        DictionaryError,
-        PlantError,
-        ExpressionError,
-    )
+    extra: list[type[Exception]] = [TopologyError]
+    try:
+        from ddism_lab.simulate import SimConfigError
+
+        extra.append(SimConfigError)
+    except ImportError:  # pragma: no cover
+        pass
+    return (ConfigurationError, *(e for e in extra if not issubclass(e, ConfigurationError)))
 
 
 #: Exceptions whose message names a config key (reported as config errors, not tracebacks).

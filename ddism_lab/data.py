@@ -38,8 +38,7 @@ HAS_EXTENDED = bool(np.finfo(np.longdouble).eps < 1e-18)
 INTERNAL_INPUTS = ("zero", "random")
 
 
-class DataError(ValueError):
-    """Data of the wrong shape or content (NaN, inf, mismatched sizes)."""
+from ddism_lab.errors import DataError  # noqa: E402 - defined in ddism_lab.errors
 
 
 @dataclass(frozen=True)

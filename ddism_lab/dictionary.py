@@ -58,8 +58,7 @@ _CONFIG_REQUIRED = {
 }
 
 
-class DictionaryError(ValueError):
-    """Invalid dictionary definition, configuration or input shape."""
+from ddism_lab.errors import DictionaryError  # noqa: E402 - defined in ddism_lab.errors
 
 
 def _positive_int(value: object, what: str) -> int:

@@ -55,9 +55,7 @@ MAX_NODES = 500
 """Largest accepted number of expression nodes (``ast.expr``: numbers, names, operations)."""
 
 
-class ExpressionError(ValueError):
-    """An expression string from a config file is invalid or not allowed."""
-
+from ddism_lab.errors import ExpressionError  # noqa: E402 - defined in ddism_lab.errors
 
 # --------------------------------------------------------------------------- scalar helpers
 # Used by ``Expression.to_source(module="math")`` for functions without a ``math`` equivalent.

@@ -26,8 +26,7 @@ def _as_real(X) -> np.ndarray:
     return X if X.dtype == np.longdouble else np.asarray(X, dtype=float)
 
 
-class PlantError(ValueError):
-    """A plant description is malformed (wrong sizes, bad expressions, bad bound)."""
+from ddism_lab.errors import PlantError  # noqa: E402 - defined in ddism_lab.errors
 
 
 @dataclass(frozen=True)

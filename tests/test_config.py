@@ -181,4 +181,93 @@ def test_config_errors_cover_the_builders():
     from ddism_lab.dictionary import DictionaryError
     from ddism_lab.topology import TopologyError
 
-    assert {ConfigError, TopologyError, DictionaryError} <= set(config_mod.CONFIG_ERRORS)
+    for cls in (ConfigError, TopologyError, DictionaryError):
+        assert issubclass(cls, config_mod.CONFIG_ERRORS)
+
+
+# ------------------------------------------------------------------------------ one source
+def _python_base() -> dict:
+    from omegaconf import OmegaConf
+
+    return {
+        "plant": OmegaConf.to_container(OmegaConf.load(CONF / "plant" / "paper_nonlinear.yaml")),
+        "dictionary": {"kind": "paper_extended"},
+        "topology": {"name": "ring", "n_subsystems": 4, "weight": 0.01},
+    }
+
+
+@pytest.mark.parametrize(
+    "group, option, attrs",
+    [
+        ("data", "default", ["data"]),
+        ("design", "default", ["design", "kappa", "mu", "tune_kappa", "tune_samples"]),
+        ("ism", "default", ["design"]),
+        ("parallel", "loky", ["parallel"]),
+    ],
+)
+def test_shipped_defaults_equal_the_python_defaults(group, option, attrs):
+    """The CLI's group file and validate_config from Python (the group left out) agree."""
+    from omegaconf import OmegaConf
+
+    base = _python_base()
+    python = validate_config(base)
+    section = OmegaConf.to_container(OmegaConf.load(CONF / group / f"{option}.yaml"))
+    if group == "ism":
+        section = {k: v for k, v in section.items() if k != "boundary_layer"} | {
+            "boundary_layer": 0.0
+        }
+    cli = validate_config({**base, group: section})
+    for attr in attrs:
+        assert getattr(cli, attr) == getattr(python, attr), (group, attr)
+
+
+def test_cli_and_python_paths_agree_on_the_whole_settings():
+    """Composed through Hydra (the CLI) or written as a plain dict (Python): same settings."""
+    cfg = _compose(["experiment=smoke"])
+    cli = validate_config(cfg)
+    plain = config_mod.to_plain(cfg)
+    python = validate_config(
+        {k: plain[k] for k in ("plant", "dictionary", "topology", "sim", "experiment_name")}
+        | {"parallel": {"n_jobs": 1, "progress": False}, "paper": {}}
+    )
+    for attr in ("data", "design", "kappa", "mu", "parallel", "plant_spec", "n_features",
+                 "experiment", "seed", "sim_settings"):
+        assert getattr(cli, attr) == getattr(python, attr), attr
+    assert python.design.iss.interface == "direct"  # the CLI's default, also from Python
+    assert cli.sim["enabled"] is True and python.sim["enabled"] is True
+    assert cli.interconnection == python.interconnection
+
+
+def test_settings_hold_the_built_objects():
+    s = _smoke()
+    assert s.plant_spec.n_states == 2 and s.dictionary_spec.n_features == s.n_features
+    assert s.interconnection.n_subsystems == 8
+    assert s.sim_settings is not None and s.sim["enabled"] == s.sim_settings.enabled
+    assert s.memory.total > 0
+    with pytest.raises(AttributeError):
+        s.seed = 3  # frozen
+
+
+def test_parallel_schema_is_the_settings():
+    from dataclasses import fields
+
+    assert [f.name for f in fields(config_mod.ParallelConf)] == [
+        f.name for f in fields(config_mod.ParallelSettings)
+    ]
+    assert config_mod.ParallelConf().n_jobs == config_mod.ParallelSettings().n_jobs
+
+
+def test_one_exception_module():
+    from ddism_lab import errors
+    from ddism_lab.data import DataError
+    from ddism_lab.design.ism import ISMSettingsError
+    from ddism_lab.design.iss import ISSSettingsError
+    from ddism_lab.dictionary import DictionaryError
+    from ddism_lab.expressions import ExpressionError
+    from ddism_lab.plant import PlantError
+
+    for cls in (DataError, ISMSettingsError, ISSSettingsError, DictionaryError, ExpressionError,
+                PlantError, ConfigError):
+        assert cls is getattr(errors, cls.__name__)
+        assert issubclass(cls, errors.ConfigurationError)
+    assert errors.ConfigurationError in config_mod.CONFIG_ERRORS

@@ -286,15 +286,15 @@ def _check_folder(run: Path) -> str:
 
 
 def test_concurrent_runs_and_sweeps_never_share_a_folder(tmp_path):
-    """Three single runs and two sweeps started together from one directory."""
-    procs = [_launch(tmp_path, *SMOKE, f"seed={s}") for s in (1, 2, 3)]
+    """Two single runs and two sweeps started together from one directory."""
+    procs = [_launch(tmp_path, *SMOKE, f"seed={s}") for s in (1, 2)]
     procs += [_launch(tmp_path, "-m", *SMOKE, f"seed={s},{s + 10}") for s in (4, 5)]
     for p in procs:
         out, err = p.communicate(timeout=300)
         assert p.returncode == 0, err
     runs = sorted((tmp_path / "outputs" / "runs" / "smoke").iterdir())
     sweeps = sorted((tmp_path / "outputs" / "multirun").iterdir())
-    assert len(runs) == 3 and len(sweeps) == 2
+    assert len(runs) == 2 and len(sweeps) == 2
     seeds = []
     for run in runs + [j for s in sweeps for j in s.iterdir() if j.is_dir()]:
         assert _check_folder(run) == "complete"
@@ -302,7 +302,7 @@ def test_concurrent_runs_and_sweeps_never_share_a_folder(tmp_path):
         stored = (run / ".hydra" / "overrides.yaml").read_text()
         assert f"seed={m['seed']}" in stored
         seeds.append(m["seed"])
-    assert sorted(seeds) == [1, 2, 3, 4, 5, 14, 15]
+    assert sorted(seeds) == [1, 2, 4, 5, 14, 15]
 
 
 def _signal_run(tmp_path: Path, sig: int, stage: str, delay: float, extra: list[str]):

@@ -41,8 +41,7 @@ __all__ = [
 C_RULES = ("fixed", "pseudo_inverse", "transpose")
 
 
-class ISMSettingsError(ValueError):
-    """Invalid ISM settings."""
+from ddism_lab.errors import ISMSettingsError  # noqa: E402 - defined in ddism_lab.errors
 
 
 @dataclass(frozen=True)

@@ -60,8 +60,7 @@ INTERFACES = ("cvxpy", "direct")
 OBJECTIVES = ("max_alpha1", "feasibility")
 
 
-class ISSSettingsError(ValueError):
-    """Invalid Theorem-2 settings."""
+from ddism_lab.errors import ISSSettingsError  # noqa: E402 - defined in ddism_lab.errors
 
 
 @dataclass(frozen=True)
