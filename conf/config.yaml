@@ -16,6 +16,7 @@ defaults:
   - paths: default
   - experiment: paper_ring
   - optional local: default
+  - override hydra/help: ddism
 
 seed: 0
 experiment_name: custom

@@ -168,8 +168,11 @@ def check_group_overrides(
             if not option or not _PLAIN_VALUE.match(option):
                 continue
             if not any((g / f"{option}.yaml").is_file() for g in groups):
-                where = "conf" if len(trees) == 1 else "conf (and the --config-dir/searchpath trees)"
-                msg = f"{key}={option}: no such option in {where}/{key}/; known: {', '.join(known)}"
+                where = " or ".join(
+                    f"conf/{key}/" if g.parent == Path(CONF_DIR) or len(trees) == 1 else f"{g}/"
+                    for g in groups
+                )
+                msg = f"{key}={option}: no such option in {where}; known: {', '.join(known)}"
                 if key == "topology":
                     from ddism_lab.topology import TOPOLOGIES
 

@@ -494,10 +494,26 @@ def write_tables(
 
 
 # ---------------------------------------------------------------------------------- CLI
+_EPILOG = """\
+One row per run folder: its metrics.json beside the paper's Table I (N, T, RT, MU, kappa),
+status complete, failed (FAILED marker, with the reason) or incomplete (killed or running).
+
+examples:
+  ddism-table outputs/multirun/*                  every job of every sweep, into ./table1.*
+  ddism-table outputs/runs/*/* --out tables --format tex --columns paper --paper-order
+  ddism-table outputs/multirun/SWEEP --strict     exit 1 unless every job is complete
+
+exit codes: 0 tables written; 1 no run found (or, with --strict, a run not complete);
+2 bad arguments.
+"""
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="ddism-table",
         description="Gather ddism-lab runs (run folders, multirun folders, globs) into Table I.",
+        epilog=_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("paths", nargs="+", help="run folders, multirun folders or glob patterns")
     p.add_argument("--out", default=".", help="folder for the tables (default: .)")

@@ -218,3 +218,61 @@ def test_resumed_sweep_runs_only_the_missing_jobs(sweep, tmp_path):
     assert (sweep_dir / "2" / "metrics.json").stat().st_mtime_ns > before["2"]
     for j in ("2", "3"):
         assert job_is_complete(sweep_dir / j)
+
+
+# ------------------------------------------------------------------------------ help, user trees
+def test_help_says_what_the_tool_does(capsys):
+    from ddism_lab.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main(["--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    for text in ("Theorem 2", "== Config groups", "experiment: ", "paper_ring", "== Exit codes",
+                 "130 interrupted", "== Where outputs go", "ddism-table", "COMPLETE"):
+        assert text in out, text
+
+
+def test_table_help_lists_examples_and_exit_codes(capsys):
+    from ddism_lab.cli import table_main
+
+    with pytest.raises(SystemExit) as info:
+        table_main(["--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert "examples:" in out and "exit codes:" in out
+
+
+MINE = """# @package _global_
+defaults:
+  - override /topology: line
+experiment_name: mine
+topology:
+  n_subsystems: 6
+  weight: 0.01
+parallel:
+  n_jobs: 1
+  progress: false
+"""
+
+
+@pytest.mark.parametrize("how", ["config-dir", "searchpath"])
+def test_experiment_from_a_user_tree_runs_unquoted(tmp_path, monkeypatch, capsys, how):
+    """``ddism-lab --config-dir DIR experiment=mine`` (and hydra.searchpath=[file://DIR])."""
+    from ddism_lab.cli import main
+
+    tree = tmp_path / "mine"
+    (tree / "experiment").mkdir(parents=True)
+    (tree / "experiment" / "mine.yaml").write_text(MINE)
+    monkeypatch.setenv("DDISM_ROOT", str(tmp_path))
+    where = (["--config-dir", str(tree)] if how == "config-dir"
+             else [f"hydra.searchpath=[file://{tree}]"])
+    main([*where, "experiment=mine", "sim.enabled=false"])
+    (run,) = (tmp_path / "outputs" / "runs" / "mine").iterdir()
+    assert job_is_complete(run)
+    assert json.loads((run / "metrics.json").read_text())["N"] == 6
+    with pytest.raises(SystemExit) as info:  # a typo still gets the one-line list
+        main([*where, "experiment=mien"])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert "experiment=mien: no such option" in err and "mine" in err and str(tree) in err
