@@ -276,3 +276,12 @@ def test_experiment_from_a_user_tree_runs_unquoted(tmp_path, monkeypatch, capsys
     assert info.value.code == 2
     err = capsys.readouterr().err
     assert "experiment=mien: no such option" in err and "mine" in err and str(tree) in err
+
+
+def test_readme_test_command_runs_the_doctests():
+    import tomllib
+
+    opts = tomllib.loads((Path(__file__).resolve().parent.parent / "pyproject.toml").read_text())
+    pytest_opts = opts["tool"]["pytest"]["ini_options"]
+    assert "ddism_lab" in pytest_opts["testpaths"]
+    assert "--doctest-modules" in pytest_opts["addopts"]
