@@ -444,6 +444,12 @@ def run_job(cfg: Any, out: Path | None, *, multirun: bool = False) -> float | No
             print(f"ddism-lab: re-running {out}: its stored config differs in {shown}")
         from ddism_lab.pipeline import failure_reason, run
 
+        if settings.parallel.backend == "dask":  # one Client for the whole run, started now
+            from ddism_lab.parallel import dask_client
+
+            with dask_client(settings.parallel.address):
+                pass
+
         if out is not None:  # a stale marker of an earlier attempt
             (out / FAILED).unlink(missing_ok=True)
             (out / COMPLETE).unlink(missing_ok=True)

@@ -274,16 +274,22 @@ def make_figures(
     metrics = metrics or {}
     paths: list[Path] = []
     trajs = [collector.trajectory(s) for s in collector.scenarios]
-    with rc_context(PAPER_STYLE):
+    from ddism_lab.progress import progress
+
+    bar = progress(total=2 * len(trajs) + bool(trajs), desc="figures", unit="figure")
+    with rc_context(PAPER_STYLE), bar:
         for traj in trajs:
             meta = metrics.get(traj.scenario, {})
             paths += _save(
                 _states_figure(traj, meta, network_name), out, f"{traj.scenario}_states", formats
             )
+            bar.update(1)
             if meta.get("controller", "ism") == "ism" and np.any(traj.sigma):
                 fig = _sliding_figure(traj, meta, network_name)
                 paths += _save(fig, out, f"{traj.scenario}_sliding", formats)
+            bar.update(1)
         if trajs:
             fig = _lyapunov_figure(trajs, metrics, network_name)
             paths += _save(fig, out, "lyapunov", formats)
+            bar.update(1)
     return paths

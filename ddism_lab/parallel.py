@@ -17,8 +17,9 @@ Workers end with their parent
     signal.
 Dask
     ``parallel=dask`` opens one :class:`distributed.Client` per run (the given ``address``, or one
-    ``LocalCluster`` without dashboard, warnings only), reused by every Algorithm-1 round and
-    closed by :func:`shutdown_workers`.
+    ``LocalCluster`` without dashboard, warnings only) when the job starts (the CLI) or at the
+    first shard, warms its workers (they import the design code once), reuses it in every
+    Algorithm-1 round and closes it in :func:`shutdown_workers`.
 """
 
 from __future__ import annotations
@@ -259,8 +260,16 @@ def dask_client(address: str | None) -> Iterator[object]:
             )
             client = Client(cluster)
             _DASK["cluster"] = cluster
+        with contextlib.suppress(Exception):  # workers import the design code once, up front
+            client.run(_warm_worker)
         _DASK[key] = client
     yield client
+
+
+def _warm_worker() -> bool:
+    import ddism_lab.pipeline  # noqa: F401 - the shard task's module and its imports
+
+    return True
 
 
 def shutdown_workers(*, kill: bool = False) -> None:

@@ -285,3 +285,23 @@ def test_readme_test_command_runs_the_doctests():
     pytest_opts = opts["tool"]["pytest"]["ini_options"]
     assert "ddism_lab" in pytest_opts["testpaths"]
     assert "--doctest-modules" in pytest_opts["addopts"]
+
+
+def test_progress_prints_plain_lines_when_not_a_terminal(monkeypatch):
+    import io
+
+    from ddism_lab.progress import LineProgress, progress
+
+    monkeypatch.delenv("DDISM_PROGRESS", raising=False)
+    out = io.StringIO()
+    with progress(total=8.0, desc="simulate ism", unit="s", file=out, min_interval=0) as bar:
+        assert isinstance(bar, LineProgress)
+        for _ in range(4):
+            bar.update(2.0)
+    lines = out.getvalue().splitlines()
+    assert "\r" not in out.getvalue() and len(lines) == 5  # the start and one per update
+    assert lines[-1].startswith("simulate ism: 8/8 s (100%)")
+    monkeypatch.setenv("DDISM_PROGRESS", "bar")
+    bar = progress(total=1, desc="x", file=io.StringIO())
+    assert type(bar).__name__ == "tqdm" or "tqdm" in type(bar).__module__
+    bar.close()
