@@ -445,10 +445,14 @@ def run_job(cfg: Any, out: Path | None, *, multirun: bool = False) -> float | No
         from ddism_lab.pipeline import failure_reason, run
 
         if settings.parallel.backend == "dask":  # one Client for the whole run, started now
-            from ddism_lab.parallel import dask_client
+            from ddism_lab.parallel import dask_client, effective_jobs
 
-            with dask_client(settings.parallel.address):
-                pass
+            par = settings.parallel
+            with dask_client(
+                par.address, n_workers=effective_jobs(par.n_jobs), dashboard=par.dashboard
+            ) as client:
+                if par.dashboard:
+                    print(f"ddism-lab: Dask dashboard at {client.dashboard_link}")
 
         if out is not None:  # a stale marker of an earlier attempt
             (out / FAILED).unlink(missing_ok=True)

@@ -176,6 +176,7 @@ class ParallelSettings:
     shard_size: int | None = None
     address: str | None = None
     progress: bool = True
+    dashboard: bool = False  # Dask's dashboard of the local cluster (parallel=dask), off unless asked
 
 
 ParallelConf = _schema_of(

@@ -231,11 +231,14 @@ _DASK: dict[str, object] = {}
 
 
 @contextlib.contextmanager
-def dask_client(address: str | None) -> Iterator[object]:
+def dask_client(
+    address: str | None, *, n_workers: int | None = None, dashboard: bool = False
+) -> Iterator[object]:
     """The run's :class:`distributed.Client` (created on first use, kept until shutdown).
 
-    ``address`` connects to a running scheduler; ``None`` starts one ``LocalCluster`` (one
-    single-threaded worker process per core, no dashboard, distributed's logs at WARNING).
+    ``address`` connects to a running scheduler; ``None`` starts one ``LocalCluster``
+    (``n_workers`` single-threaded worker processes, default one per core; the dashboard only
+    with ``dashboard=True``; distributed's logs at WARNING).
     """
     key = address or "local"
     client = _DASK.get(key)
@@ -252,10 +255,10 @@ def dask_client(address: str | None) -> Iterator[object]:
             client = Client(address)
         else:
             cluster = LocalCluster(
-                n_workers=available_cpus(),
+                n_workers=n_workers or available_cpus(),
                 threads_per_worker=1,
                 processes=True,
-                dashboard_address=None,
+                dashboard_address=":8787" if dashboard else None,
                 silence_logs=logging.WARNING,
             )
             client = Client(cluster)
@@ -368,7 +371,13 @@ def execute(
             return results, failures
         with contextlib.ExitStack() as ctx:
             if backend == "dask":
-                ctx.enter_context(dask_client(settings.address))
+                ctx.enter_context(
+                    dask_client(
+                        settings.address,
+                        n_workers=effective_jobs(settings.n_jobs),
+                        dashboard=settings.dashboard,
+                    )
+                )
                 ctx.enter_context(joblib.parallel_config(backend="dask"))
             parent = os.getpid()
             kw: dict = {}

@@ -3,3 +3,4 @@ n_jobs: 1
 shard_size: null
 address: null
 progress: false
+dashboard: false
