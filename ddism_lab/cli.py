@@ -473,9 +473,6 @@ def run_job(cfg: Any, out: Path | None, *, multirun: bool = False) -> float | No
             raise
         _fail(out, exc, multirun)
         return None
-    from ddism_lab.parallel import shutdown_workers
-
-    shutdown_workers()
     print(
         f"ddism-lab: {m['experiment']} N={m['N']} certified={m['certified']} "
         f"kappa={m['kappa']:.4g} (paper {m['paper'].get('kappa', 'n/a')}) "
@@ -538,6 +535,9 @@ def main(argv: Sequence[str] | None = None) -> None:
         raise SystemExit(int(code)) from None
     finally:
         sys.argv = old_argv
+        from ddism_lab.parallel import shutdown_workers
+
+        shutdown_workers()  # the invocation's workers (shared by a sweep's jobs) and Dask client
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
     if _JOB_CODES and max(_JOB_CODES):
