@@ -430,11 +430,16 @@ def run_job(cfg: Any, out: Path | None, *, multirun: bool = False) -> float | No
     of :class:`Exit` (raised as :class:`SystemExit`; recorded instead in a sweep, which goes
     on). Returns the network's kappa.
     """
-    from ddism_lab.config import to_plain, validate_config
+    from ddism_lab.config import to_plain
+
+    try:  # the run's own settings (a network of classes validates each class in the pipeline)
+        from ddism_lab.network_config import root_settings as validate
+    except ImportError:  # pragma: no cover - an older pipeline
+        from ddism_lab.config import validate_config as validate
 
     t0 = time.perf_counter()
     try:
-        settings = validate_config(cfg)
+        settings = validate(cfg)
         if settings.resume and out is not None and job_is_complete(out):
             diff = _config_difference(out, to_plain(cfg))
             if not diff:
