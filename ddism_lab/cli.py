@@ -338,6 +338,8 @@ def _mark_failed(out: Path | None, reason: str) -> None:
     try:
         out.mkdir(parents=True, exist_ok=True)
         (out / COMPLETE).unlink(missing_ok=True)
+        for tmp in out.rglob("*.tmp"):  # a writer interrupted between its write and rename
+            tmp.unlink(missing_ok=True)
         _write_marker(out, FAILED, reason)
     except OSError:  # pragma: no cover - a read-only folder must not hide the real error
         pass

@@ -46,6 +46,7 @@ __all__ = [
     "estimate_design_memory",
     "shutdown_workers",
     "dask_client",
+    "worker_initializer",
 ]
 
 log = logging.getLogger("ddism_lab")
@@ -225,6 +226,16 @@ def _die_with_parent(parent: int) -> None:
         return
     if os.getppid() != parent:  # the parent died before the request: follow it now
         os._exit(1)
+
+
+def worker_initializer() -> tuple[Callable[[int], None], tuple[int]]:
+    """``(initializer, initargs)`` for any worker pool of this process (loky, multiprocessing).
+
+    The worker then dies with this process (also on SIGKILL) and leaves Ctrl-C to it, e.g.
+    ``get_reusable_executor(max_workers=2, initializer=f, initargs=a)`` or
+    ``SyncManager().start(f, a)``.
+    """
+    return _die_with_parent, (os.getpid(),)
 
 
 _DASK: dict[str, object] = {}

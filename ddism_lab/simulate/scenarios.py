@@ -84,14 +84,18 @@ def _run_in_workers(
     jobs: Sequence[_Job], sinks: Sequence[Callback], n_jobs: int
 ) -> dict[str, dict]:
     """Run the jobs in ``n_jobs`` worker processes; drain their chunks here as they come."""
-    import multiprocessing
+    from multiprocessing.managers import SyncManager
 
     from joblib.externals.loky import get_reusable_executor
 
-    manager = multiprocessing.Manager()
+    from ddism_lab.parallel import worker_initializer
+
+    init, initargs = worker_initializer()  # the workers die with this process, even on SIGKILL
+    manager = SyncManager()
+    manager.start(init, initargs)
     try:
         chunks = manager.Queue()
-        executor = get_reusable_executor(max_workers=n_jobs)
+        executor = get_reusable_executor(max_workers=n_jobs, initializer=init, initargs=initargs)
         futures = {job.scenario.name: executor.submit(_worker, job, chunks) for job in jobs}
 
         def deliver(chunk: SimChunk) -> None:
