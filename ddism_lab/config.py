@@ -216,6 +216,7 @@ class RootConf:
     ism: ISMConf = field(default_factory=ISMConf)
     sim: Any = None
     logger: Any = None
+    checks: Any = None  # a-posteriori guarantee checks (ddism_lab.checks validates the keys)
     parallel: ParallelConf = field(default_factory=ParallelConf)
     paths: PathsConf = field(default_factory=PathsConf)
     # heterogeneous networks (beyond the paper, ddism_lab.mixed): a list of subsystem classes,
@@ -669,6 +670,14 @@ def validate_config(cfg: Any) -> RunSettings:
         raise ConfigError(str(exc)) from None
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"plant: {exc}") from None
+    try:  # the a-posteriori checks (ddism_lab.checks), validated before any work
+        from ddism_lab.checks import CheckSettings
+
+        CheckSettings.from_config(cfg.get("checks"))
+    except ImportError:  # pragma: no cover
+        pass
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     try:
         data_s = CollectionSettings(**data)
         for key, known in (("formulation", FORMULATIONS), ("objective", OBJECTIVES)):

@@ -561,6 +561,9 @@ def _advance_blocks(
             u=rec.u,
             aggregates={name: rec.agg[:, j].copy() for j, name in enumerate(AGGREGATES)},
         )
+        if run.ism:  # the band the sampled loop holds so far (metrics "sigma_band" at the end)
+            held = checks.band + run.h * math.sqrt(st.acc[6])
+            chunk.aggregates["sigma_band"] = np.full(n_rec, held)
         _check_clf(out, chunk, k, n_rec, checks)
         for cb in callbacks:
             cb(chunk)
@@ -586,9 +589,12 @@ def _check_clf(out: _Outcome, chunk: SimChunk, k: int, n_rec: int, checks: _Chec
     V = chunk.aggregates["V"]
     if k == 0 and n_rec:
         out.V0 = float(V[0])
-    if checks.kappa is None or not n_rec:
+    if checks.kappa is None:
         return
     bound = out.V0 * np.exp(-checks.kappa * chunk.t) + checks.floor
+    chunk.aggregates["clf_bound"] = bound  # streamed beside V for the viewers
+    if not n_rec:
+        return
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = V / bound
     out.clf_ratio = max(out.clf_ratio, float(np.nanmax(ratio)) if np.isfinite(ratio).any() else 0)
