@@ -93,7 +93,9 @@ class Terminated(KeyboardInterrupt):
 
 #: Exit codes of the jobs of the current invocation (a sweep exits with the largest).
 _JOB_CODES: list[int] = []
-_MAIN_PID = os.getpid()
+#: Set by :func:`main` to its process id; a launcher's worker process (joblib, submitit)
+#: inherits it and reports a failed job to Hydra instead of recording it.
+_MAIN_PID_ENV = "DDISM_LAB_MAIN_PID"
 
 
 # ------------------------------------------------------------------------------ pre-checks
@@ -412,7 +414,8 @@ def _fail(out: Path | None, exc: BaseException, multirun: bool) -> None:
     print(f"ddism-lab: {reason}{where}", file=sys.stderr, flush=True)
     interrupted = code in (Exit.INTERRUPTED, Exit.TERMINATED)
     if multirun and not interrupted:
-        if os.getpid() != _MAIN_PID:  # a launcher's worker process: Hydra carries the failure
+        if os.environ.get(_MAIN_PID_ENV, str(os.getpid())) != str(os.getpid()):
+            # a launcher's worker process: Hydra carries the failure to the sweep's exit code
             raise JobFailed(f"{out}: {reason}") from None
         _JOB_CODES.append(int(code))
         return
@@ -514,6 +517,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     """
     args = list(sys.argv[1:] if argv is None else argv)
     _JOB_CODES.clear()
+    os.environ[_MAIN_PID_ENV] = str(os.getpid())
     old_term = signal.getsignal(signal.SIGTERM)
     old_argv = sys.argv
     try:
