@@ -459,7 +459,10 @@ def run_job(cfg: Any, out: Path | None, *, multirun: bool = False) -> float | No
 
             par = settings.parallel
             with dask_client(
-                par.address, n_workers=effective_jobs(par.n_jobs), dashboard=par.dashboard
+                par.address,
+                n_workers=effective_jobs(par.n_jobs),
+                dashboard=par.dashboard,
+                warm=("ddism_lab.network_design",),  # where the shard task lives
             ) as client:
                 if par.dashboard:
                     print(f"ddism-lab: Dask dashboard at {client.dashboard_link}")

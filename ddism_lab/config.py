@@ -584,7 +584,7 @@ def _matrix(value: Any, key: str, shape: tuple[int, int], hint: str = "") -> tup
 def _check_memory(N: int, n: int, m: int, z: int, data_s: CollectionSettings,
                   par_s: ParallelSettings) -> Any:
     """Refuse sizes whose up-front estimate exceeds the available memory (:class:`TooLargeError`)."""
-    from ddism_lab.parallel import available_memory, estimate_design_memory
+    from ddism_lab.metrics import available_memory, estimate_design_memory
 
     est = estimate_design_memory(N, n, m, z, data_s.T, n_jobs=par_s.n_jobs,
                                  shard_size=par_s.shard_size, extended=True)
@@ -716,7 +716,7 @@ def validate_config(cfg: Any) -> RunSettings:
         raise ConfigError(
             f"parallel.n_jobs must be a positive integer or -1 (all cores), got {n_jobs}"
         )
-    from ddism_lab.parallel import available_cpus
+    from ddism_lab.metrics import available_cpus
 
     cpus = available_cpus()
     if n_jobs > cpus:

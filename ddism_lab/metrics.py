@@ -10,6 +10,11 @@ MU (Mbit per subsystem)
     50 ms) above the post-import baseline, divided by ``N``, in megabits (1 Mbit = 1e6 bit).
     The bytes of design results and data held per subsystem are reported beside it
     (``held_bytes_per_subsystem``), which is what stays constant in ``N``.
+
+
+Bounds (used by :func:`ddism_lab.config.validate_config` before any work, and by the shard
+planner in :mod:`ddism_lab.parallel`): :func:`available_cpus`, :func:`effective_jobs`,
+:func:`available_memory` and the up-front :func:`estimate_design_memory`.
 """
 
 from __future__ import annotations
@@ -17,8 +22,21 @@ from __future__ import annotations
 import os
 import threading
 import time
+from dataclasses import dataclass
 
-__all__ = ["PeakRSS", "rss_bytes", "to_mbit"]
+import numpy as np
+
+__all__ = [
+    "PeakRSS",
+    "rss_bytes",
+    "to_mbit",
+    "available_cpus",
+    "effective_jobs",
+    "auto_shard_size",
+    "available_memory",
+    "MemoryEstimate",
+    "estimate_design_memory",
+]
 
 
 def rss_bytes(include_children: bool = True) -> int:
@@ -81,3 +99,119 @@ class PeakRSS:
     def above_baseline(self) -> int:
         """Peak minus baseline, bytes (>= 0)."""
         return max(0, self.peak - self.baseline)
+
+
+# ------------------------------------------------------------------------------ bounds
+def available_cpus() -> int:
+    """CPU cores this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def effective_jobs(n_jobs: int, n_tasks: int | None = None) -> int:
+    """Number of worker processes used: ``-1`` = all cores; never more than the cores or tasks.
+
+    Examples
+    --------
+    >>> effective_jobs(1)
+    1
+    >>> effective_jobs(10**6) == available_cpus()
+    True
+    >>> effective_jobs(-1, n_tasks=1)
+    1
+    """
+    cpus = available_cpus()
+    jobs = cpus if n_jobs < 0 else max(1, min(int(n_jobs), cpus))
+    if n_tasks is not None:
+        jobs = max(1, min(jobs, int(n_tasks)))
+    return jobs
+
+
+def auto_shard_size(N: int, n_jobs: int) -> int:
+    """The shard size :func:`plan_shards` chooses for ``N`` subsystems (256..4096)."""
+    return int(np.clip(np.ceil(N / (2 * effective_jobs(n_jobs))), 256, 4096))
+
+
+# ------------------------------------------------------------------------------ memory bound
+@dataclass(frozen=True)
+class MemoryEstimate:
+    """Up-front lower estimate of the design's memory (bytes).
+
+    Attributes
+    ----------
+    total : int
+        Shards in flight (``n_jobs`` of them) plus what the driver holds for all ``N``.
+    largest : int
+        The largest single array (the dictionary matrix of one shard, or a network-wide array).
+    largest_what : str
+        What that array is.
+    """
+
+    total: int
+    largest: int
+    largest_what: str
+
+    def describe(self) -> str:
+        """``"about 12.3 GB (largest array 4.1 GB: ...)"``."""
+        return (
+            f"about {_gb(self.total)} (largest array {_gb(self.largest)}: {self.largest_what})"
+        )
+
+
+def _gb(n: float) -> str:
+    return f"{n / 1e9:.3g} GB"
+
+
+def estimate_design_memory(
+    N: int,
+    n: int,
+    m: int,
+    z: int,
+    T: int,
+    *,
+    n_jobs: int,
+    shard_size: int | None,
+    extended: bool = True,
+) -> MemoryEstimate:
+    """Lower estimate of what Algorithm 1's round 0 allocates.
+
+    Per subsystem of a shard in flight: the two trajectories (states, inputs, derivatives) and
+    the two dictionary matrices ``Z(X)``, ``Z(Xbar)`` of ``z x T`` samples (in ``np.longdouble``
+    with extended precision), each at least once more as a temporary. Per subsystem of the
+    network: the design results (``K_i, P_i, B_i, C_i``, about 40 scalars) in the block, the
+    table and the metrics, and the topology's row pointers.
+
+    Examples
+    --------
+    >>> est = estimate_design_memory(8, 2, 1, 9, 10, n_jobs=1, shard_size=None)
+    >>> est.total < 10**6
+    True
+    >>> est = estimate_design_memory(8, 2, 1, 9, 10**9, n_jobs=1, shard_size=None)
+    >>> est.largest_what
+    'the dictionary matrix Z(X) of one shard: 8 subsystems x z=9 x T=1000000000'
+    """
+    N, n, m, z, T = (max(1, int(v)) for v in (N, n, m, z, T))
+    wide = 16 if extended else 8
+    S = min(N, shard_size if shard_size else auto_shard_size(N, n_jobs))
+    per_sub = T * (8 * (2 * n + 2 * m) + wide * (2 * n + 2 * z)) * 2
+    shards_in_flight = min(effective_jobs(n_jobs), -(-N // S))
+    held = N * 8 * (n * n + 3 * m * n + 40) * 3 + N * 16
+    total = shards_in_flight * S * per_sub + held
+    z_shard = S * z * T * wide
+    net = N * 8 * max(n * n, 40)
+    if z_shard >= net:
+        return MemoryEstimate(
+            int(total),
+            int(z_shard),
+            f"the dictionary matrix Z(X) of one shard: {S} subsystems x z={z} x T={T}",
+        )
+    return MemoryEstimate(int(total), int(net), f"a network-wide array over N={N} subsystems")
+
+
+def available_memory() -> int:
+    """Bytes the OS can give without swapping (``psutil.virtual_memory().available``)."""
+    import psutil
+
+    return int(psutil.virtual_memory().available)

@@ -25,16 +25,25 @@ Dask
 from __future__ import annotations
 
 import contextlib
+import importlib
 import logging
 import os
-import signal
-import sys
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from ddism_lab.config import ParallelSettings
+from ddism_lab.metrics import (
+    MemoryEstimate,
+    auto_shard_size,
+    available_cpus,
+    available_memory,
+    effective_jobs,
+    estimate_design_memory,
+)
+from ddism_lab.util import die_with_parent as _die_with_parent
+from ddism_lab.util import worker_initializer
 
 __all__ = [
     "plan_shards",
@@ -47,36 +56,11 @@ __all__ = [
     "shutdown_workers",
     "dask_client",
     "worker_initializer",
+    "auto_shard_size",
+    "available_memory",
 ]
 
 log = logging.getLogger("ddism_lab")
-
-
-def available_cpus() -> int:
-    """CPU cores this process may run on (its affinity mask where the OS has one)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
-
-
-def effective_jobs(n_jobs: int, n_tasks: int | None = None) -> int:
-    """Number of worker processes used: ``-1`` = all cores; never more than the cores or tasks.
-
-    Examples
-    --------
-    >>> effective_jobs(1)
-    1
-    >>> effective_jobs(10**6) == available_cpus()
-    True
-    >>> effective_jobs(-1, n_tasks=1)
-    1
-    """
-    cpus = available_cpus()
-    jobs = cpus if n_jobs < 0 else max(1, min(int(n_jobs), cpus))
-    if n_tasks is not None:
-        jobs = max(1, min(jobs, int(n_tasks)))
-    return jobs
 
 
 def plan_shards(indices: np.ndarray, n_jobs: int, shard_size: int | None) -> list[np.ndarray]:
@@ -100,94 +84,6 @@ def plan_shards(indices: np.ndarray, n_jobs: int, shard_size: int | None) -> lis
     return [indices[k : k + shard_size] for k in range(0, indices.size, shard_size)]
 
 
-def auto_shard_size(N: int, n_jobs: int) -> int:
-    """The shard size :func:`plan_shards` chooses for ``N`` subsystems (256..4096)."""
-    return int(np.clip(np.ceil(N / (2 * effective_jobs(n_jobs))), 256, 4096))
-
-
-# ------------------------------------------------------------------------------ memory bound
-@dataclass(frozen=True)
-class MemoryEstimate:
-    """Up-front lower estimate of the design's memory (bytes).
-
-    Attributes
-    ----------
-    total : int
-        Shards in flight (``n_jobs`` of them) plus what the driver holds for all ``N``.
-    largest : int
-        The largest single array (the dictionary matrix of one shard, or a network-wide array).
-    largest_what : str
-        What that array is.
-    """
-
-    total: int
-    largest: int
-    largest_what: str
-
-    def describe(self) -> str:
-        """``"about 12.3 GB (largest array 4.1 GB: ...)"``."""
-        return (
-            f"about {_gb(self.total)} (largest array {_gb(self.largest)}: {self.largest_what})"
-        )
-
-
-def _gb(n: float) -> str:
-    return f"{n / 1e9:.3g} GB"
-
-
-def estimate_design_memory(
-    N: int,
-    n: int,
-    m: int,
-    z: int,
-    T: int,
-    *,
-    n_jobs: int,
-    shard_size: int | None,
-    extended: bool = True,
-) -> MemoryEstimate:
-    """Lower estimate of what Algorithm 1's round 0 allocates.
-
-    Per subsystem of a shard in flight: the two trajectories (states, inputs, derivatives) and
-    the two dictionary matrices ``Z(X)``, ``Z(Xbar)`` of ``z x T`` samples (in ``np.longdouble``
-    with extended precision), each at least once more as a temporary. Per subsystem of the
-    network: the design results (``K_i, P_i, B_i, C_i``, about 40 scalars) in the block, the
-    table and the metrics, and the topology's row pointers.
-
-    Examples
-    --------
-    >>> est = estimate_design_memory(8, 2, 1, 9, 10, n_jobs=1, shard_size=None)
-    >>> est.total < 10**6
-    True
-    >>> est = estimate_design_memory(8, 2, 1, 9, 10**9, n_jobs=1, shard_size=None)
-    >>> est.largest_what
-    'the dictionary matrix Z(X) of one shard: 8 subsystems x z=9 x T=1000000000'
-    """
-    N, n, m, z, T = (max(1, int(v)) for v in (N, n, m, z, T))
-    wide = 16 if extended else 8
-    S = min(N, shard_size if shard_size else auto_shard_size(N, n_jobs))
-    per_sub = T * (8 * (2 * n + 2 * m) + wide * (2 * n + 2 * z)) * 2
-    shards_in_flight = min(effective_jobs(n_jobs), -(-N // S))
-    held = N * 8 * (n * n + 3 * m * n + 40) * 3 + N * 16
-    total = shards_in_flight * S * per_sub + held
-    z_shard = S * z * T * wide
-    net = N * 8 * max(n * n, 40)
-    if z_shard >= net:
-        return MemoryEstimate(
-            int(total),
-            int(z_shard),
-            f"the dictionary matrix Z(X) of one shard: {S} subsystems x z={z} x T={T}",
-        )
-    return MemoryEstimate(int(total), int(net), f"a network-wide array over N={N} subsystems")
-
-
-def available_memory() -> int:
-    """Bytes the OS can give without swapping (``psutil.virtual_memory().available``)."""
-    import psutil
-
-    return int(psutil.virtual_memory().available)
-
-
 # ------------------------------------------------------------------------------ workers
 @dataclass
 class ShardFailure:
@@ -198,58 +94,23 @@ class ShardFailure:
     error: str
 
 
-_DEATH_SIGNAL_SET = False
-
-
-def _die_with_parent(parent: int) -> None:
-    """In a worker process: SIGKILL when the parent ``parent`` dies; Ctrl-C is the parent's.
-
-    The parent turns SIGINT into a FAILED marker and ends its workers itself, so a worker
-    ignores the terminal's SIGINT (no traceback per worker on the console).
-    """
-    global _DEATH_SIGNAL_SET
-    if _DEATH_SIGNAL_SET or os.getpid() == parent:
-        return
-    _DEATH_SIGNAL_SET = True
-    try:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except ValueError:  # pragma: no cover - not the main thread
-        pass
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):  # pragma: no cover - no prctl
-        return
-    if os.getppid() != parent:  # the parent died before the request: follow it now
-        os._exit(1)
-
-
-def worker_initializer() -> tuple[Callable[[int], None], tuple[int]]:
-    """``(initializer, initargs)`` for any worker pool of this process (loky, multiprocessing).
-
-    The worker then dies with this process (also on SIGKILL) and leaves Ctrl-C to it, e.g.
-    ``get_reusable_executor(max_workers=2, initializer=f, initargs=a)`` or
-    ``SyncManager().start(f, a)``.
-    """
-    return _die_with_parent, (os.getpid(),)
-
-
 _DASK: dict[str, object] = {}
 
 
 @contextlib.contextmanager
 def dask_client(
-    address: str | None, *, n_workers: int | None = None, dashboard: bool = False
+    address: str | None,
+    *,
+    n_workers: int | None = None,
+    dashboard: bool = False,
+    warm: Sequence[str] = (),
 ) -> Iterator[object]:
     """The run's :class:`distributed.Client` (created on first use, kept until shutdown).
 
     ``address`` connects to a running scheduler; ``None`` starts one ``LocalCluster``
     (``n_workers`` single-threaded worker processes, default one per core; the dashboard only
-    with ``dashboard=True``; distributed's logs at WARNING).
+    with ``dashboard=True``; distributed's logs at WARNING). ``warm``: modules every worker
+    imports once (the shard task's), so the first round does not pay for them.
     """
     key = address or "local"
     client = _DASK.get(key)
@@ -274,16 +135,16 @@ def dask_client(
             )
             client = Client(cluster)
             _DASK["cluster"] = cluster
-        with contextlib.suppress(Exception):  # workers import the design code once, up front
-            client.run(_warm_worker)
         _DASK[key] = client
+    for module in warm:  # workers import the task's module once, up front
+        if module not in _WARM.setdefault(key, set()):
+            with contextlib.suppress(Exception):
+                client.run(importlib.import_module, module)  # type: ignore[attr-defined]
+            _WARM[key].add(module)
     yield client
 
 
-def _warm_worker() -> bool:
-    import ddism_lab.pipeline  # noqa: F401 - the shard task's module and its imports
-
-    return True
+_WARM: dict[str, set[str]] = {}
 
 
 def shutdown_workers(*, kill: bool = False) -> None:
@@ -301,6 +162,7 @@ def shutdown_workers(*, kill: bool = False) -> None:
             reusable_executor._executor = None
     except Exception:  # noqa: BLE001 - best effort on the way out
         pass
+    _WARM.clear()
     for key in [k for k in _DASK if k != "cluster"]:
         with contextlib.suppress(Exception):
             _DASK.pop(key).close()  # type: ignore[attr-defined]
@@ -387,6 +249,7 @@ def execute(
                         settings.address,
                         n_workers=effective_jobs(settings.n_jobs),
                         dashboard=settings.dashboard,
+                        warm=(func.__module__,),
                     )
                 )
                 ctx.enter_context(joblib.parallel_config(backend="dask"))

@@ -3,6 +3,8 @@
 * :func:`to_plain`: DictConfig/ListConfig -> plain containers.
 * :func:`unknown_key_message`: the one-line "not a known key ... did you mean" message of the
   closed config sections.
+* :func:`worker_initializer` / :func:`die_with_parent`: worker processes (loky, multiprocessing)
+  that die with their parent, also on SIGKILL, and leave Ctrl-C to it.
 * :func:`json_safe`, :func:`dumps_strict`, :func:`write_json_atomic`: the project's strict JSON
   (RFC 8259): numpy scalars and arrays become numbers and lists, and every non-finite number
   (NaN, +inf, -inf) is written as ``null``, so ``jq``, JavaScript and other strict parsers read
@@ -15,7 +17,9 @@ import difflib
 import json
 import math
 import os
-from collections.abc import Iterable, Mapping
+import signal
+import sys
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +29,8 @@ __all__ = [
     "json_safe",
     "dumps_strict",
     "write_json_atomic",
+    "die_with_parent",
+    "worker_initializer",
 ]
 
 
@@ -143,3 +149,43 @@ def write_json_atomic(path: str | Path, obj: Any, *, indent: int | None = 2) -> 
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
+
+
+_DEATH_SIGNAL_SET = False
+
+
+def die_with_parent(parent: int) -> None:
+    """In a worker process: SIGKILL when the parent ``parent`` dies; Ctrl-C is the parent's.
+
+    The parent turns SIGINT into a FAILED marker and ends its workers itself, so a worker
+    ignores the terminal's SIGINT (no traceback per worker on the console).
+    """
+    global _DEATH_SIGNAL_SET
+    if _DEATH_SIGNAL_SET or os.getpid() == parent:
+        return
+    _DEATH_SIGNAL_SET = True
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # pragma: no cover - not the main thread
+        pass
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # pragma: no cover - no prctl
+        return
+    if os.getppid() != parent:  # the parent died before the request: follow it now
+        os._exit(1)
+
+
+def worker_initializer() -> tuple[Callable[[int], None], tuple[int]]:
+    """``(initializer, initargs)`` for any worker pool of this process (loky, multiprocessing).
+
+    The worker then dies with this process (also on SIGKILL) and leaves Ctrl-C to it, e.g.
+    ``get_reusable_executor(max_workers=2, initializer=f, initargs=a)`` or
+    ``SyncManager().start(f, a)``.
+    """
+    return die_with_parent, (os.getpid(),)

@@ -37,7 +37,7 @@ cfg = compose(["experiment=paper_ring", f"topology.n_subsystems={N}", "sim=none"
                "parallel.progress=false"])
 if backend == "dask":  # as ddism-lab does: the run's Client starts with the job
     from ddism_lab.parallel import dask_client
-    with dask_client(None):
+    with dask_client(None, n_workers=available_cpus(), warm=("ddism_lab.network_design",)):
         pass
 r = run(cfg)
 t_job = time.perf_counter() - t0

@@ -108,7 +108,7 @@ def _run_in_workers(
 
     from joblib.executor import get_memmapping_executor
 
-    from ddism_lab.parallel import worker_initializer
+    from ddism_lab.util import worker_initializer
 
     init, initargs = worker_initializer()  # the workers die with this process, even on SIGKILL
     manager = SyncManager()
