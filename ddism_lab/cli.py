@@ -166,7 +166,10 @@ def check_group_overrides(
             if option == "null" or (not option and value.strip() == ""):
                 if key == "local":
                     continue
-                return f"{key}={value}: a run needs a {key}; choose one of: {', '.join(known)}"
+                article = "an" if key[0] in "aeiou" else "a"
+                return (
+                    f"{key}={value}: a run needs {article} {key}; choose one of: {', '.join(known)}"
+                )
             if not option or not _PLAIN_VALUE.match(option):
                 continue
             if not any((g / f"{option}.yaml").is_file() for g in groups):
