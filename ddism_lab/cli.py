@@ -58,6 +58,7 @@ __all__ = [
     "table_main",
     "check_group_overrides",
     "precheck",
+    "refused_folder",
     "run_job",
     "job_is_complete",
     "CONF_DIR",
@@ -208,7 +209,8 @@ def precheck(argv: Sequence[str]) -> str | None:
 
     The group options are checked first (:func:`check_group_overrides`); then each sweep value
     is composed once (the first value of every other swept key), so a wrong type, an unknown
-    key in a file or an unparsable override is refused before any folder is made.
+    key in a file or an unparsable override is refused before any work (the would-be folder,
+    :func:`refused_folder`, gets ``FAILED``).
     """
     from hydra._internal.utils import get_args_parser
 
@@ -271,6 +273,51 @@ def precheck(argv: Sequence[str]) -> str | None:
         finally:
             GlobalHydra.instance().clear()
     return None
+
+
+def refused_folder(argv: Sequence[str]) -> Path | None:
+    """The run (or sweep) folder of a command line refused while composing, to mark it FAILED.
+
+    Composed from the overrides that place the folder (``hydra.*``, ``paths.*``,
+    ``experiment_name``) and the requested experiment's name, so the refused run lands where
+    the user looks for it (``outputs/runs/<experiment>/<date>_<time>_<suffix>``); ``None`` when
+    even that cannot be composed.
+    """
+    from hydra._internal.utils import get_args_parser
+
+    try:
+        args = get_args_parser().parse_args(list(argv))
+    except SystemExit:
+        return None
+    keep: list[str] = []
+    name = None
+    for arg in args.overrides:
+        key, _, value = arg.partition("=")
+        key = key.lstrip("+~")
+        if key.startswith(("hydra.", "paths.")) and "," not in value:
+            keep.append(arg)
+        elif key == "experiment_name":
+            name = value
+        elif key == "experiment" and _PLAIN_VALUE.match(value) and "," not in value:
+            name = name or value
+    if name and _PLAIN_VALUE.match(name) and name != "null":
+        keep.append(f"experiment_name={name}")
+    if args.config_dir:
+        keep.append(f"hydra.searchpath=[file://{Path(args.config_dir).expanduser().resolve()}]")
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from omegaconf import OmegaConf
+
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+            cfg = compose(args.config_name or "config", overrides=keep, return_hydra_config=True)
+        key = "hydra.sweep.dir" if args.multirun else "hydra.run.dir"
+        return Path(str(OmegaConf.select(cfg, key)))
+    except Exception:  # noqa: BLE001 - no folder rather than a second error
+        return None
+    finally:
+        GlobalHydra.instance().clear()
 
 
 # ------------------------------------------------------------------------------ job helpers
@@ -533,7 +580,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     try:
         err = precheck(args)
         if err:
-            print(f"ddism-lab: config error: {err}", file=sys.stderr)
+            out = refused_folder(args)
+            _mark_failed(out, f"config error: {err}\n\nexit code {int(Exit.CONFIG)}\n\n"
+                         f"command line: {' '.join(args)}")
+            where = f" [{out}]" if out is not None else ""
+            print(f"ddism-lab: config error: {err}{where}", file=sys.stderr)
             raise SystemExit(int(Exit.CONFIG))
         import hydra
         from hydra.core.global_hydra import GlobalHydra

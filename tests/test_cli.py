@@ -104,8 +104,9 @@ def test_bad_override_fails_fast_naming_the_key(tmp_path, override, key):
     assert key in proc.stderr
     assert "Traceback" not in proc.stderr and "Traceback" not in proc.stdout
     assert len(proc.stderr.strip().splitlines()) <= 8
-    # nothing was designed
+    # nothing was designed; the folder is marked
     assert not list(tmp_path.rglob("metrics.json")) and not list(tmp_path.rglob("design.parquet"))
+    assert len(list(tmp_path.rglob("FAILED"))) == 1
     assert elapsed < 30
 
 

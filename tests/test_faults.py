@@ -26,10 +26,10 @@ from ddism_lab.cli import Exit, main
 
 SMOKE = ["experiment=smoke", "sim.enabled=false"]
 
-# (override(s), text the one-line message must contain, exit code, a folder is made)
-# A folder is made when Hydra composed the config (the job's validation refused it); errors
-# found while composing (unknown option, wrong type, null group, parse error) refuse the run
-# before any folder exists.
+# (override(s), text the one-line message must contain, exit code, found by the job)
+# True: Hydra composed the config and the job's validation refused it; False: refused while
+# composing (unknown option, wrong type, null group, parse error), before Hydra runs. Either way
+# the run's folder gets FAILED.
 BAD: list[tuple[str, str, int, bool]] = [
     # composition: unknown options, null groups, wrong types, parse errors
     ("topology=hypercube", "topology=hypercube", Exit.CONFIG, False),
@@ -156,13 +156,19 @@ VALIDATION = [b for b in BAD if b[3]]
 
 
 @pytest.mark.parametrize("override, key, code, folder", COMPOSITION, ids=[b[0] for b in COMPOSITION])
-def test_composition_error_is_refused_before_any_folder(root, capsys, override, key, code, folder):
-    """Through the CLI's main (in-process): one line, exit code 2, no folder made."""
+def test_composition_error_is_refused_and_marked(root, capsys, override, key, code, folder):
+    """Through the CLI's main (in-process): one line, exit code 2, the folder gets FAILED."""
     with pytest.raises(SystemExit) as info:
         main([*SMOKE, *override.split(" ")])
     assert info.value.code == code
     _assert_one_line(capsys.readouterr().err, key)
-    assert _folders(root) == []
+    (failed,) = (root / "outputs").rglob("FAILED")
+    text = failed.read_text()
+    assert key in text.splitlines()[0] and f"exit code {int(code)}" in text
+    assert [p.name for p in failed.parent.iterdir()] == ["FAILED"]  # nothing was designed
+    from ddism_lab.tables import load_run
+
+    assert load_run(failed.parent)["status"] == "failed"
 
 
 @pytest.mark.parametrize("override, key, code, folder", VALIDATION, ids=[b[0] for b in VALIDATION])
