@@ -194,6 +194,7 @@ def _decode(schema, channel, data: bytes) -> dict:
 def _mcap_by_topic(path: Path) -> dict[str, list[dict]]:
     from mcap.reader import make_reader
 
+    _ROS2.pop("factory", None)  # its decoders are cached by schema id, which is per file
     out: dict[str, list[dict]] = {}
     with open(path, "rb") as f:
         for schema, channel, msg in make_reader(f, validate_crcs=True).iter_messages():
