@@ -499,6 +499,11 @@ def design_summary(
             "Binding subsystems (largest Xi_j): "
             + ", ".join(f"{b} ({fmt4(xi[order[k]])})" for k, b in enumerate(binding)),
         ]
+        if finite.any():
+            tol = 1e-6 * max(abs(max_xi), 1e-300)
+            ties = int(np.sum(xi[finite] >= max_xi - tol))
+            if ties > len(binding):
+                lines[-1] += f" ({ties} subsystems within 1e-6 of the largest: a tie)"
         if not finite.all():
             lines.append(f"\n{int((~finite).sum())} subsystem(s) without a certificate (Xi NaN).")
     stats = [k for k in ("alpha1", "alpha2", "rho", "Xi", "Theta", "K_norm", "sigma_band",
