@@ -3,10 +3,11 @@
 Streams the same synthetic paper-like run (N = 2000 design rows, 10 representatives, n = 2,
 m = 1, the simulator's aggregates plus ``sigma_band`` and ``clf_bound``) through the current
 :class:`~ddism_lab.recorders.rerun_recorder.RerunRecorder` and, as the baseline in the same
-process, through the recorder of another git revision (default ``main``), and reports the wall
+process, through the recorder of another git revision (default ``acced43``, the recorder before
+the band, bound and Design tab were added), and reports the wall
 time and the file size of each (best of ``--repeat``).
 
-    python experiments/bench_viewer.py [--seconds 5] [--decimate 1] [--baseline main]
+    python experiments/bench_viewer.py [--seconds 5] [--decimate 1] [--baseline REV]
 """
 
 from __future__ import annotations
@@ -93,7 +94,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--decimate", type=int, default=1)
-    ap.add_argument("--baseline", default="main", help="git revision of the baseline recorder")
+    ap.add_argument(
+        "--baseline",
+        default="acced43",
+        help="git revision of the baseline recorder (default: the one before the viewer work)",
+    )
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     chunks = list(_stream(args.seconds, args.decimate))
