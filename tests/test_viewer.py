@@ -335,7 +335,9 @@ def test_topology_positions_fit_the_topology():
     rec = np.r_[right + 1, down + cols]
     snd = np.r_[right, down]
     d = topology_layout("grid", "sparse", rows * cols, rec, snd)
-    assert d.layout == "grid" and np.allclose(d.positions[7], [30.0, 30.0])  # node 7: row 1, col 1
+    P = d.positions  # node 7 is row 1, column 1 of the 6-column grid
+    assert d.layout == "grid" and np.allclose(P[7] - P[0], (P[1] - P[0]) + (P[6] - P[0]))
+    assert P[1][1] == P[0][1] and P[6][0] == P[0][0]
     d = topology_layout("fully_connected", "all_to_all", 1000, np.zeros(0), np.zeros(0))
     assert len(d.nodes) == 24 and len(d.senders) == 24 * 23 // 2 and not d.directed
 

@@ -82,6 +82,8 @@ _PALETTE = (
     (23, 190, 207),
 )
 BAND_COLOR = (200, 200, 200)
+#: Smallest extent (scene units) of a drawn topology.
+MIN_EXTENT = 400.0
 BOUND_COLOR = (255, 80, 80)
 RATIO_COLOR = (148, 103, 189)
 
@@ -641,6 +643,11 @@ def topology_layout(
         keep &= near if len(near) else keep
     n_keep = int(keep.sum())
     rec, snd = rec[keep][:max_edges], snd[keep][:max_edges]
+    if positions is not None and len(positions) > 1:
+        # small graphs spread over at least MIN_EXTENT scene units (node boxes are fixed in size)
+        extent = float(np.max(np.ptp(positions, axis=0)))
+        if 0 < extent < MIN_EXTENT:
+            positions = positions * (MIN_EXTENT / extent)
     what = {
         "circle": "as a circle",
         "rows": "as rows, left to right",
