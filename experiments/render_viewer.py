@@ -122,9 +122,11 @@ def with_tab(rrd: Path, tab: str, tmp: Path) -> list[Path]:
         pos = frame["GraphNodes:positions"][0]
         if pos is not None and len(pos):
             bounds = view_bounds(np.array([list(p) for p in pos], float))
+    note = read_rrd(rrd, static=True, entities=["/topology/note"]).get("/topology/note")
+    note = note["TextDocument:text"][0][0] if note is not None else ""
     bp = default_blueprint(
         scen, design_keys=keys, histograms=hists, bars=bars, topology=topo,
-        topology_bounds=bounds, active_tab=tab,
+        topology_bounds=bounds, topology_note=note, active_tab=tab,
         timeline="subsystem" if tab.startswith("Over") else "sim_time",
     )  # fmt: skip
     reader = RrdReader(str(rrd))

@@ -165,6 +165,8 @@ def test_every_view_shows_data_on_the_timeline_it_uses(smoke):
     (table,) = [v for v in tabs["Design"] if v["class"] == "Dataframe"]
     assert table["timeline"] == "subsystem"
     assert any(v["origin"] == "/topology/note" for v in tabs["Design"])
+    (graph,) = [v for v in tabs["Design"] if v["class"] == "Graph"]
+    assert graph["name"] == "topology: All 8 subsystems and 8 edges drawn (ring, as a circle)."
 
 
 def test_band_and_clf_bound_are_the_simulators(smoke):

@@ -140,6 +140,7 @@ def default_blueprint(
     bars: Sequence[str] = (),
     topology: bool = True,
     topology_bounds: Sequence[float] | None = None,
+    topology_note: str = "",
     active_tab: int | str = 0,
     timeline: str = TIME,
 ):
@@ -159,6 +160,8 @@ def default_blueprint(
         Whether ``/topology`` was logged.
     topology_bounds : (xmin, xmax, ymin, ymax), optional
         What the topology view shows (the drawn positions and a margin).
+    topology_note : str
+        The sampling note, also shown in the topology view's title.
     active_tab : int or str
         The tab shown first (``"Simulation"`` / ``"Design"`` or an index).
     timeline : str
@@ -245,7 +248,9 @@ def default_blueprint(
     tabs = []
     if columns:
         tabs.append(rrb.Horizontal(*columns, name="Simulation"))
-    tabs.append(_design_tab(design_keys, histograms, bars, topology, topology_bounds))
+    tabs.append(
+        _design_tab(design_keys, histograms, bars, topology, topology_bounds, topology_note)
+    )
     index_tab = _index_tab(design_keys)
     if index_tab is not None:
         tabs.append(index_tab)
@@ -267,6 +272,7 @@ def _design_tab(
     bars: Sequence[str],
     topology: bool,
     bounds: Sequence[float] | None,
+    note: str = "",
 ):
     import rerun.blueprint as rrb
     import rerun.blueprint.archetypes as rba
@@ -278,7 +284,7 @@ def _design_tab(
             rrb.GraphView(
                 origin="/topology",
                 contents=["+ /topology"],
-                name="topology",
+                name=f"topology: {note}" if note else "topology",
                 force_link=rba.ForceLink(enabled=False),
                 force_many_body=rba.ForceManyBody(enabled=False),
                 force_position=rba.ForcePosition(enabled=False),

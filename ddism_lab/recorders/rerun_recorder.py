@@ -168,6 +168,7 @@ class RerunRecorder:
         self._bars: list[str] = []
         self._has_topology = False
         self._topo_bounds: tuple | None = None
+        self._topo_note = ""
         self._facts: dict[str, Any] = {}
         self._band: dict[int, float] = {}
         self._band_max = 0.0
@@ -495,6 +496,7 @@ class RerunRecorder:
         self._rec.log("/topology/note", rr.TextDocument(d.note), static=True)
         self._has_topology = True
         self._topo_bounds = view_bounds(d.positions)
+        self._topo_note = d.note
         return d.note
 
     def _send_blueprint(self) -> None:
@@ -506,6 +508,7 @@ class RerunRecorder:
                 bars=self._bars,
                 topology=self._has_topology,
                 topology_bounds=self._topo_bounds,
+                topology_note=self._topo_note,
             ),
             make_active=True,
         )
