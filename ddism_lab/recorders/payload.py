@@ -32,6 +32,7 @@ __all__ = [
 ]
 
 
+
 def time_ns(t: np.ndarray) -> np.ndarray:
     """Simulation times in seconds -> int64 nanoseconds (rounded, the files' time base)."""
     return np.rint(np.asarray(t, dtype=np.float64) * 1e9).astype(np.int64)
