@@ -305,6 +305,40 @@ def test_a_network_with_failed_subsystems_is_drawn_not_a_crash(tmp_path):
     assert "Simulation" not in tabs  # no simulation, no empty columns
 
 
+def test_networks_of_classes_get_each_class_band(tmp_path):
+    """Per-class shapes (list columns) and per-class Gamma_i from ``classes[k].plant``."""
+    import pyarrow as pa
+
+    rng = np.random.default_rng(3)
+    Ca, Ba = rng.random((2, 1, 2)), rng.random((2, 2, 1))  # class a: n = 2, m = 1
+    Cb, Bb = rng.random((2, 2, 3)), rng.random((2, 3, 2))  # class b: n = 3, m = 2
+    table = pa.table(
+        {
+            "i": np.arange(4),
+            "class": ["a", "b", "a", "b"],
+            "Theta": [20.1, 15.0, 20.1, 15.0],
+            "C": [Ca[0].tolist(), Cb[0].tolist(), Ca[1].tolist(), Cb[1].tolist()],
+            "B_hat": [Ba[0].tolist(), Bb[0].tolist(), Ba[1].tolist(), Bb[1].tolist()],
+        }
+    )
+    cfg = {
+        "sim": {"dt": 1e-4, "control_period": 2e-4, "enabled": False},
+        "plant": {"gamma_bound": 20.0},  # the default group, not the classes' bound
+        "classes": [
+            {"name": "a", "plant": {"gamma_bound": 20.0}},
+            {"name": "b", "plant": {"gamma_bound": 14.15}},
+        ],
+    }
+    path = tmp_path / "run.rrd"
+    rec = RerunRecorder(run_id="classes", path=path, config=cfg)
+    rec.log_design(table, {"n_subsystems": 4})
+    rec.close()
+    got = rrd_scalars(read_rrd(path)["/design/sigma_band"])[:, 0]
+    want_a = sigma_band_of(Ca, Ba, np.array([20.1, 20.1]), 20.0, 2e-4)
+    want_b = sigma_band_of(Cb, Bb, np.array([15.0, 15.0]), 14.15, 2e-4)
+    assert np.allclose(got, [want_a[0], want_b[0], want_a[1], want_b[1]], rtol=1e-12)
+
+
 # ------------------------------------------------------------------ topology drawings
 def _ring(n):
     i = np.arange(n)

@@ -173,6 +173,7 @@ class RerunRecorder:
         self._band: dict[int, float] = {}
         self._band_max = 0.0
         controllers, self._h, self._gamma = _scenario_settings(config)
+        self._gammas = _class_gammas(config)
         self._configured = {name: k for k, name in enumerate(controllers)}
         self._layouts: dict[str, ScenarioLayout] = {
             name: ScenarioLayout(name, ctrl) for name, ctrl in controllers.items()
@@ -220,7 +221,11 @@ class RerunRecorder:
         mats = _matrix_columns(table, ("K", "C", "B_hat"))
         mats = {k: v[order] for k, v in mats.items() if len(v) == len(order)}
         if "K" in mats:
-            cols["K_norm"] = _rows_norm(mats["K"])
+            cols["K_norm"] = np.full(len(idx), np.nan)
+            for _cls, rows in _class_rows(cols):
+                K = _stacked(mats["K"], rows)
+                if K is not None:
+                    cols["K_norm"][rows] = _rows_norm(K)
         band = self._band_of(cols, mats)
         if band is not None:
             cols["sigma_band"] = band
@@ -532,18 +537,48 @@ class RerunRecorder:
 
     def _band_of(self, cols: dict[str, np.ndarray], mats: dict[str, np.ndarray]):
         """``eps_i`` of every subsystem (``ddism_lab.simulate.sigma_band_of``), or None."""
-        if self._h is None or self._gamma is None or "Theta" not in cols:
-            return None
-        if "C" not in mats or "B_hat" not in mats:
+        if self._h is None or "Theta" not in cols or "C" not in mats or "B_hat" not in mats:
             return None
         from ddism_lab.simulate.bounds import sigma_band_of
 
-        C, B, theta = mats["C"], mats["B_hat"], np.asarray(cols["Theta"], float)
-        ok = _finite_rows(C) & _finite_rows(B) & np.isfinite(theta)  # failed subsystems: NaN
+        theta = np.asarray(cols["Theta"], float)
         eps = np.full(len(theta), np.nan)
-        if ok.any():
-            eps[ok] = sigma_band_of(C[ok], B[ok], theta[ok], self._gamma, self._h)
-        return eps
+        for cls, rows in _class_rows(cols):
+            gamma = self._gammas.get(cls, self._gamma) if cls is not None else self._gamma
+            C, B = _stacked(mats["C"], rows), _stacked(mats["B_hat"], rows)
+            if gamma is None or C is None or B is None:
+                continue  # no Gamma for this class: its representatives get the network band
+            ok = _finite_rows(C) & _finite_rows(B) & np.isfinite(theta[rows])  # failed: NaN
+            if ok.any():
+                eps[rows[ok]] = sigma_band_of(C[ok], B[ok], theta[rows][ok], gamma, self._h)
+        return eps if np.isfinite(eps).any() else None
+
+
+def _object_rows(rows: list) -> np.ndarray:
+    out = np.empty(len(rows), dtype=object)
+    for k, v in enumerate(rows):
+        a = np.asarray(v if v is not None else np.nan, float)
+        out[k] = a[None, :] if a.ndim == 1 else a
+    return out
+
+
+def _class_rows(cols: dict[str, np.ndarray]) -> list[tuple[str | None, np.ndarray]]:
+    """Row indices per class (``class`` column of a network of classes), or all rows."""
+    n = len(cols.get("i", []))
+    if "class" not in cols:
+        return [(None, np.arange(n))]
+    names = np.asarray(cols["class"]).astype(str)
+    return [(str(c), np.flatnonzero(names == c)) for c in dict.fromkeys(names.tolist())]
+
+
+def _stacked(a: np.ndarray, rows: np.ndarray) -> np.ndarray | None:
+    """The rows of a matrix column as one (len(rows), r, c) float array, or None."""
+    if a.dtype != object:
+        return a[rows]
+    try:
+        return np.stack([a[r] for r in rows]).astype(float)
+    except ValueError:  # different shapes within the rows
+        return None
 
 
 def _finite_rows(a: np.ndarray) -> np.ndarray:
@@ -560,7 +595,8 @@ def _rows_norm(a: np.ndarray) -> np.ndarray:
 
 
 def _matrix_columns(table: Any, names: tuple[str, ...]) -> dict[str, np.ndarray]:
-    """Matrix-valued design columns (``K``, ``C``, ``B_hat``) as (N, rows, cols) arrays."""
+    """Matrix-valued design columns (``K``, ``C``, ``B_hat``) as (N, rows, cols) arrays, or as
+    object arrays of per-row matrices when their shapes differ (networks of classes)."""
     out: dict[str, np.ndarray] = {}
     if table is None:
         return out
@@ -576,6 +612,9 @@ def _matrix_columns(table: Any, names: tuple[str, ...]) -> dict[str, np.ndarray]
                 col = table.column(name)
                 if isinstance(col, pa.ChunkedArray):
                     col = col.combine_chunks()
+                if not pa.types.is_fixed_size_list(col.type):  # one shape per class
+                    out[name] = _object_rows(col.to_pylist())
+                    continue
                 shape = [len(col)]
                 while pa.types.is_fixed_size_list(col.type):
                     shape.append(col.type.list_size)
@@ -584,7 +623,12 @@ def _matrix_columns(table: Any, names: tuple[str, ...]) -> dict[str, np.ndarray]
             else:
                 if name not in table:
                     continue
-                arr = np.asarray([np.asarray(v, float) for v in table[name]], float)
+                rows = [np.asarray(v, float) for v in table[name]]
+                try:
+                    arr = np.asarray(rows, float)
+                except ValueError:  # ragged: one shape per class
+                    out[name] = _object_rows(rows)
+                    continue
         except (ValueError, TypeError, KeyError):
             continue
         if arr.ndim == 2:
@@ -595,7 +639,8 @@ def _matrix_columns(table: Any, names: tuple[str, ...]) -> dict[str, np.ndarray]
 
 
 def _scenario_settings(config: Mapping | None) -> tuple[dict[str, str], float | None, float | None]:
-    """Configured scenario order and controllers, the control period h and plant.gamma_bound."""
+    """Configured scenario order and controllers, the control period h and plant.gamma_bound
+    (None for a network of classes: see :func:`_class_gammas`)."""
     cfg = dict(config or {})
     sim = cfg.get("sim") or {}
     order: dict[str, str] = {}
@@ -612,7 +657,18 @@ def _scenario_settings(config: Mapping | None) -> tuple[dict[str, str], float | 
                 order[str(sc["name"])] = str(sc.get("controller", sc["name"]))
     g = (cfg.get("plant") or {}).get("gamma_bound")
     try:
-        gamma = float(g) if g is not None else None
+        gamma = float(g) if g is not None and not cfg.get("classes") else None
     except (TypeError, ValueError):
         gamma = None
     return order, h, gamma
+
+
+def _class_gammas(config: Mapping | None) -> dict[str, float]:
+    """``classes[k].plant.gamma_bound`` by class name (networks of classes)."""
+    out: dict[str, float] = {}
+    for c in (config or {}).get("classes") or []:
+        try:
+            out[str(c["name"])] = float(c["plant"]["gamma_bound"])
+        except (KeyError, TypeError, ValueError):
+            continue
+    return out
