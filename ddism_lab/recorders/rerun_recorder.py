@@ -33,7 +33,8 @@ The band of each representative is ``eps_i = h |C_i B_i| (Theta_i + Gamma_i)``
 ``sim.control_period``, ``Gamma`` = ``plant.gamma_bound`` of the composed config) plus the
 simulator's measured ``h max|delta|`` so far, the part of the streamed ``sigma_band`` aggregate
 above the largest nominal band; at the end the largest is the ``sigma_band`` metric (the
-figures' line). Without a design row or config it is the streamed network band.
+figures' line). A network of classes takes each class's ``Gamma`` from
+``classes[k].plant.gamma_bound``. Without a design row or config it is the streamed network band.
 The CLF bound is the simulator's ``clf_bound`` aggregate (``V(0) e^{-kappa t} + V_floor``, the
 series ``clf_bound_ok`` is tested against).
 
