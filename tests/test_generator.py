@@ -123,6 +123,13 @@ def test_gain_excessive_is_a_status_of_its_own():
     g = random_plant(0)  # fully actuated, open-loop unstable
     res = _run(g, "design.step=10.0", "design.max_rounds=2", "sim.enabled=false")
     assert not res.certificate.certified
-    assert set(res.block.status) == {int(Status.GAIN_EXCESSIVE)}
-    assert "design.step_fraction" in res.block.messages[0]
-    assert [r["failures"] for r in res.metrics["rounds"]] == [{"gain_excessive": 3}] * 2
+    st = set(res.block.status)
+    # where the paper's SDP itself stalled first, the row keeps sdp_failed (the region's
+    # outcome appended to its message)
+    assert int(Status.GAIN_EXCESSIVE) in st and st <= {
+        int(Status.GAIN_EXCESSIVE),
+        int(Status.SDP_FAILED),
+    }
+    assert all("design.step_fraction" in msg or "LMI region" in msg for msg in res.block.messages)
+    for r in res.metrics["rounds"]:
+        assert sum(r["failures"].values()) == 3 and "gain_excessive" in r["failures"]

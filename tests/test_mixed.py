@@ -102,11 +102,12 @@ def test_gain_weight_bounds_the_multi_input_gains():
     )
     ism = ISMSettings(c_rule="pseudo_inverse", C=None)
     out = {}
-    # the minimum-norm particular solution of thm3 (the former default) gave |K_1| ~ 1e5-1e7;
-    # the default input-free one and the explicit gain_weight both keep K_1 small
+    # the paper's SDP alone (no step known: no LMI region) gives |K_1| ~ 1e5-1e7; the default
+    # path with the run's step (the region, retried in the input-free parametrization) and
+    # the explicit gain_weight both keep K_1 small
     cases = {
-        "min_norm": {"input_free_particular": False},
-        "default": {},
+        "paper_sdp": {},
+        "default": {"step": 1e-4},
         "gain_weight": {"gain_weight": 1e-2},
     }
     for key, kw in cases.items():
@@ -114,7 +115,7 @@ def test_gain_weight_bounds_the_multi_input_gains():
         b = design_dataset(ds, dic, np.ones(8), np.ones(8), s)
         assert b.verified.sum() >= 6, b.messages  # a draw may be not rich (collected again)
         out[key] = np.abs(b.K[b.verified][:, :, :3]).max(axis=(1, 2))
-    assert np.median(out["min_norm"]) > 1e4
+    assert np.median(out["paper_sdp"]) > 1e4
     assert out["default"].max() < 1e3 and out["gain_weight"].max() < 1e3
     with pytest.raises(ISSSettingsError, match="design.gain_weight > 0 needs design.interface"):
         ISSSettings(interface="cvxpy", gain_weight=0.1)

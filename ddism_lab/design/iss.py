@@ -133,11 +133,12 @@ class ISSSettings:
         An explicit override: the default path bounds the closed-loop spectrum instead
         (``spectral_rule``), which also bounds ``K_1``.
     input_free_particular : bool
-        Eliminated formulation: write ``Y = Y_0(Phi) + N Gamma`` with the particular solution
-        of eq. ``thm3`` that uses no input (``U Y_0 = 0``) rather than the minimum-norm
-        ``Delta^+ [Phi; 0]``: a change of the free coordinates ``Gamma`` (same feasible set,
-        same certificate) that keeps the SDP's data at the plant's scale when ``cond(Delta)``
-        is large. ``False``: the minimum-norm solution.
+        Eliminated formulation, in the retries beyond the paper's solve (raised cap, LMI
+        region): write ``Y = Y_0(Phi) + N Gamma`` with the particular solution of eq. ``thm3``
+        that uses no input (``U Y_0 = 0``) rather than the minimum-norm ``Delta^+ [Phi; 0]``
+        of the first solve: a change of the free coordinates ``Gamma`` (same feasible set, same
+        certificate) that keeps the SDP's data at the plant's scale when ``cond(Delta)`` is
+        large. ``False``: the minimum-norm solution throughout.
     step : float
         The step ``h`` (s) at which the closed loop will run: ``max(sim.dt,
         sim.control_period)``, given to the designer through its settings (never the plant);
@@ -668,7 +669,9 @@ def in_region(lam: np.ndarray, omega: float, rtol: float = 1e-3) -> np.ndarray:
     return np.abs(np.asarray(lam) + 0.5 * omega) <= 0.5 * omega * (1 + rtol)
 
 
-def _resolve(rows, out, Gam, M1, M2s, nscale, kappa, mu, settings, *, n, m, Q, cond_cap, omega):
+def _resolve(
+    rows, out, Gam, M1, M2s, nscale, kappa, mu, settings, *, n, m, Q, cond_cap, omega, resolved
+):
     """Theorem 2 again for ``rows`` (cap ``cond_cap``, LMI region of ``omega`` if finite).
 
     Rows solved are written into ``out`` / ``Gam`` as certified (pending verification);
@@ -713,6 +716,7 @@ def _resolve(rows, out, Gam, M1, M2s, nscale, kappa, mu, settings, *, n, m, Q, c
             Gam[r] = Gam_r / nscale[r][:, None]
             out.status[r] = int(Status.CERTIFIED)
             out.messages[r] = ""
+            resolved[r] = True
         else:
             left.append(r)
             labels.append(status)
@@ -733,7 +737,9 @@ def _closed_loop_modes(out, Gam, M1, M2, r) -> np.ndarray:
 CAP_RELAX = (1.0, 1e2, 1e4)
 
 
-def _usable_passes(out, Gam, M1, M2, M2s, nscale, kappa, mu, settings, *, n, m, Q, always):
+def _usable_passes(
+    out, Gam, M1, M2, M2s, nscale, kappa, mu, settings, *, n, m, Q, always, M1_re, resolved
+):
     """Beyond the paper's single solve: relax the cap on ``cond(Phi)``, then the LMI region.
 
     1. ``max_alpha1`` caps ``cond(Phi)`` (``design.cond_cap``); where that makes the SDP
@@ -760,7 +766,7 @@ def _usable_passes(out, Gam, M1, M2, M2s, nscale, kappa, mu, settings, *, n, m, 
                 rows,
                 out,
                 Gam,
-                M1,
+                M1_re,
                 M2s,
                 nscale,
                 kappa,
@@ -771,6 +777,7 @@ def _usable_passes(out, Gam, M1, M2, M2s, nscale, kappa, mu, settings, *, n, m, 
                 Q=Q,
                 cond_cap=cap,
                 omega=np.inf,
+                resolved=resolved,
             )
     if not spectral:
         return
@@ -794,7 +801,7 @@ def _usable_passes(out, Gam, M1, M2, M2s, nscale, kappa, mu, settings, *, n, m, 
             rows,
             out,
             Gam,
-            M1,
+            M1_re,
             M2s,
             nscale,
             kappa,
@@ -805,6 +812,7 @@ def _usable_passes(out, Gam, M1, M2, M2s, nscale, kappa, mu, settings, *, n, m, 
             Q=Q,
             cond_cap=cap,
             omega=omega,
+            resolved=resolved,
         )
     for r, status in zip(rows, labels, strict=True):
         if first_failed[r]:  # it was not certified before the region either
@@ -870,15 +878,17 @@ def solve_iss_batch(
             _, _, Vt2 = np.linalg.svd(M2, full_matrices=False)
             Vm = np.swapaxes(Vt2[:, :m], 1, 2)  # (S, r, m)
             Nul, M2 = Nul @ Vm, M2 @ Vm
+        # the retries (_usable_passes) use, if asked, a change of variables (same feasible
+        # set): the particular solution of eq. thm3 with no input, U Y_0 = 0, i.e. Y_0 =
+        # (I - N (U N)^+ U) Delta^+ [Phi; 0]. Then M1 = E Y_0 Phi^-1 is the open loop's linear
+        # block (A_lin for noise-free data) instead of E Delta^+[:, :n], which carries
+        # U Delta^+ and is huge when cond(Delta) is: the conic solver then works on data of
+        # the plant's own scale. The first solve stays the paper's (minimum-norm Delta^+)
+        Dpn_re, M1_re = Dpn, M1
         if settings.input_free_particular:
-            # change of variables (same feasible set): the particular solution of eq. thm3 with
-            # no input, U Y_0 = 0, i.e. Y_0 = (I - N (U N)^+ U) Delta^+ [Phi; 0]. Then M1 = E Y_0
-            # Phi^-1 is the open loop's linear block (A_lin for noise-free data) instead of
-            # E Delta^+[:, :n], which carries U Delta^+ and is huge when cond(Delta) is: the
-            # conic solver then works on data of the plant's own scale
             UN = U @ Nul
-            Dpn = Dpn - Nul @ (np.linalg.pinv(UN, rcond=1e-12) @ (U @ Dpn))
-            M1 = E @ Dpn
+            Dpn_re = Dpn - Nul @ (np.linalg.pinv(UN, rcond=1e-12) @ (U @ Dpn))
+            M1_re = E @ Dpn_re
         # unit columns for E N: Gamma is rescaled back (better conditioned SDP when the input
         # nearly lies in the row space of Delta)
         nscale = np.maximum(np.linalg.norm(M2, axis=1), 1e-300)  # (S, r)
@@ -887,16 +897,20 @@ def solve_iss_batch(
     T_eff = z + M2s.shape[2] if settings.formulation == "eliminated" else T
     prob = get_problem(settings, n, z, T_eff) if settings.interface == "cvxpy" else None
     gain = settings.gain_weight > 0 and settings.interface == "direct"
+
+    def gain_blocks(Dp):  # U Y = U Dp Phi + U N Gamma (with Gamma's column scaling)
+        Q1, Q2 = U @ Dp, (U @ Nul) / nscale[:, None, :]
+        # the block is scaled to unit size (beta' = beta / g^2, weight * g^2): the raw U Y
+        # can be 1e4 times Phi, which stalls the interior-point method
+        gscale = np.maximum(
+            np.linalg.norm(np.concatenate([Q1, Q2], axis=2), 2, axis=(1, 2)), 1e-300
+        )
+        return Q1 / gscale[:, None, None], Q2 / gscale[:, None, None]
+
     if settings.interface == "direct":
         Q1 = Q2 = None
-        if gain:  # U Y = U Delta^+[Phi; 0] + U N Gamma (with Gamma's column scaling)
-            Q1, Q2 = U @ Dpn, (U @ Nul) / nscale[:, None, :]
-            # the block is scaled to unit size (beta' = beta / g^2, weight * g^2): the raw U Y
-            # can be 1e4 times Phi, which stalls the interior-point method
-            gscale = np.maximum(
-                np.linalg.norm(np.concatenate([Q1, Q2], axis=2), 2, axis=(1, 2)), 1e-300
-            )
-            Q1, Q2 = Q1 / gscale[:, None, None], Q2 / gscale[:, None, None]
+        if gain:
+            Q1, Q2 = gain_blocks(Dpn)
         A_all, b_all = assemble_batch(
             M1,
             M2s,
@@ -956,6 +970,7 @@ def solve_iss_batch(
         else:
             out.Y[r], out.G[r, :, n:] = sol["Y"], sol["G2"]
     if settings.formulation == "eliminated":
+        resolved = np.zeros(S, bool)
         _usable_passes(
             out,
             Gam,
@@ -968,9 +983,12 @@ def solve_iss_batch(
             settings,
             n=n,
             m=m,
-            Q=(Q1, Q2) if gain else None,
+            Q=gain_blocks(Dpn_re) if gain else None,
             always=always,
+            M1_re=M1_re,
+            resolved=resolved,
         )
+        Dpn = np.where(resolved[:, None, None], Dpn_re, Dpn)  # each row's own parametrization
     t1 = time.perf_counter()
     ok = out.status == int(Status.CERTIFIED)
     if settings.formulation == "eliminated":
