@@ -45,7 +45,13 @@ import numpy as np
 from ddism_lab.data import CollectionSettings, DataError
 from ddism_lab.design.algorithm import DesignSettings
 from ddism_lab.design.ism import ISMSettings, ISMSettingsError
-from ddism_lab.design.iss import FORMULATIONS, OBJECTIVES, ISSSettings, ISSSettingsError
+from ddism_lab.design.iss import (
+    FORMULATIONS,
+    OBJECTIVES,
+    ISSSettings,
+    ISSSettingsError,
+    design_step,
+)
 from ddism_lab.design.verify import VerifySettings
 from ddism_lab.errors import ConfigError, TooLargeError
 from ddism_lab.util import to_plain, unknown_key_message
@@ -153,13 +159,24 @@ class DesignConf:
     robust: bool = False
     gain_weight: float = 0.0
     tune_samples: int = 8
+    step: Any = None  # s; null = max(sim.dt, sim.control_period) (ddism_lab.design.iss.design_step)
+    step_fraction: float = 0.2
+    spectral_rule: str = "auto"
+    T_min: Any = None  # null = z_i + m_i (Lemma 1: [Delta; U] of full row rank)
 
 
-ISMConf = _schema_of(
-    "ISMConf",
-    ISMSettings,
-    "Schema of the ``ism`` group (the fields of :class:`ddism_lab.design.ism.ISMSettings`).",
-)
+@dataclass
+class ISMConf:
+    """Schema of the ``ism`` group (Lemmas 1 and 3)."""
+
+    c_rule: str = "auto"
+    C: Any = None  # m x n matrix (list of rows); shape checked by validate_config
+    theta_margin: float = 0.005
+    boundary_layer: float = 0.0
+    b_estimator: str = "lemma"
+    region: float = 0.0
+    region_safety: float = 5.0
+    theta_rule: str = "paper"
 
 
 @dataclass(frozen=True)
@@ -501,6 +518,8 @@ _RULES: dict[str, dict[str, Any]] = {
     "data.noise_std": {"minimum": 0},
     "data.savgol_window": {"integer": True, "minimum": 3},
     "data.savgol_order": {"integer": True, "minimum": 1},
+    "data.experiments": {"integer": True, "minimum": 1},
+    "data.x0_tol": {"minimum": 0},
     "design.kappa": {"positive": True},
     "design.mu": {"positive": True},
     "design.lmi_margin": {"positive": True},
@@ -514,6 +533,9 @@ _RULES: dict[str, dict[str, Any]] = {
     "design.T_growth": {"minimum": 1.0},
     "design.gain_weight": {"minimum": 0},
     "design.tune_samples": {"integer": True, "minimum": 1},
+    "design.step_fraction": {"positive": True},
+    "design.step": {"positive": True},
+    "design.T_min": {"integer": True, "minimum": 2},
     "ism.theta_margin": {"positive": True},
     "ism.boundary_layer": {"minimum": 0},
     "ism.region": {"minimum": 0},
@@ -684,12 +706,16 @@ def validate_config(cfg: Any) -> RunSettings:
             if design[key] not in known:
                 raise ConfigError(f"design.{key}={design[key]!r}; choose one of {known}")
         iss_names = [f.name for f in dc_fields(ISSSettings)]
-        iss = ISSSettings(**{k: design[k] for k in iss_names})
+        iss_kw = {k: design[k] for k in iss_names if k in design}
+        iss_kw["step"] = design_step(design, _section(cfg, "sim"))
+        iss = ISSSettings(**iss_kw)
         C = ism["C"]
-        c_hint = (f" (ism.c_rule={ism['c_rule']!r}; ism.c_rule=pseudo_inverse or transpose "
-                  "computes C_i from B_i for any n and m, or set ism.C=null)")
-        if C is not None:
+        c_hint = (f" for plant.B (ism.c_rule={ism['c_rule']!r}; leave ism.C=null with "
+                  "ism.c_rule=auto, or choose ism.c_rule: auto, fixed, pseudo_inverse or transpose)")
+        if C is not None and ism["c_rule"] in ("fixed", "auto"):
             C = _matrix(C, "ism.C", (plant.n_inputs, plant.n_states), c_hint)
+        elif C is not None:
+            C = tuple(tuple(float(v) for v in row) for row in C)
         ism_s = ISMSettings(**{**ism, "C": C})
     except ConfigError:
         raise
@@ -704,8 +730,22 @@ def validate_config(cfg: Any) -> RunSettings:
         verify=VerifySettings(eq_tol=design["eq_tol"], b_tol=design["b_tol"]),
         max_rounds=design["max_rounds"],
         T_growth=design["T_growth"],
+        # Lemma 1: [Delta; U] of full row rank needs T >= z + m
+        T_min=n_features + plant.n_inputs if design["T_min"] is None else design["T_min"],
     )
-    _check_rank_condition(data_s.T, n_features, dict(cfg["dictionary"]), design_s)
+    if data_s.T < design_s.T_min:
+        log.info(
+            "data.T=%d < design.T_min=%d (z_i + m_i: Lemma 1 needs [Delta; U] of full row "
+            "rank): round 0 takes T=%d samples from experiment pairs of at most %d samples",
+            data_s.T,
+            design_s.T_min,
+            design_s.T_min,
+            data_s.T,
+        )
+    if data_s.source == "plant":  # recorded data: T comes from the file (checked per subsystem)
+        _check_rank_condition(
+            max(data_s.T, design_s.T_min), n_features, dict(cfg["dictionary"]), design_s
+        )
     for key in ("kappa", "mu"):
         if design[key] is None:
             raise ConfigError(f"design.{key} is missing")

@@ -110,8 +110,8 @@ def test_bad_types_fail_at_composition_naming_the_key(override, key):
     "overrides, match",
     [
         (["data.T=-1"], r"data\.T must be >= 2"),
-        (["data.T=2", "design.max_rounds=3"], r"data\.T=2 must exceed z_i=9"),
-        (["data.T=9", "design.max_rounds=1"], r"data\.T=9 must exceed z_i=9"),
+        (["data.T=2", "design.max_rounds=3", "design.T_min=2"], r"data\.T=2 must exceed z_i=9"),
+        (["data.T=9", "design.max_rounds=1", "design.T_min=2"], r"data\.T=9 must exceed z_i=9"),
         (["data.tau=0"], r"data\.tau must be > 0"),
         (["design.kappa=0"], r"design\.kappa must be > 0"),
         (["design.mu=-1"], r"design\.mu must be > 0"),
@@ -151,9 +151,17 @@ def test_sim_rule_holds_only_when_enabled():
 def test_short_T_recoverable_by_algorithm1_warns(caplog):
     """T <= z_i fails round 0 only; Algorithm 1 collects again with ceil(T * 2**r) samples."""
     with caplog.at_level(logging.WARNING, logger="ddism_lab"):
-        s = _smoke("data.T=9")
+        s = _smoke("data.T=9", "design.T_min=2")
     assert s.data.T == 9
     assert "Algorithm 1 will collect again" in caplog.text
+
+
+def test_short_T_raised_to_z_plus_m(caplog):
+    """data.T < z_i + m_i: round 0 takes design.T_min = z_i + m_i samples (logged)."""
+    with caplog.at_level(logging.INFO, logger="ddism_lab"):
+        s = _smoke("data.T=6")
+    assert s.data.T == 6 and s.design.T_min == 9 + 1
+    assert "design.T_min=10" in caplog.text
 
 
 def test_validation_of_a_plain_dict_without_hydra():

@@ -244,6 +244,9 @@ def test_streaming_gives_the_same_arrays_as_one_block(design):
     assert na > 10 and nb == 1
     assert np.array_equal(a.x_final, b.x_final) and np.array_equal(a.zeta_final, b.zeta_final)
     for k in ca:
+        if k == "sigma_band":  # the band held up to the end of each chunk: a running quantity
+            assert np.all(np.diff(ca[k]) >= 0) and ca[k][-1] == cb[k][-1] == a.metrics[k]
+            continue
         assert np.array_equal(ca[k], cb[k]), k
     # every 3rd of the 503 steps and the last one; sigma(0) = 0 by construction
     assert ca["step"].tolist() == [*range(0, 503, 3), 503]
@@ -347,7 +350,8 @@ def test_without_ism_the_states_keep_fluctuating(design):
     ism = simulate(res.network, res.block, scenario="ism", x0=1.0, horizon=3.0, kappa=kappa)
     m_iss, m_ism = iss.metrics, ism.metrics
     assert m_iss["rms_last_second"] >= 10 * m_ism["rms_last_second"]
-    assert m_iss["rms_last_second"] > 0.05 and not m_iss["converged"]
+    # the RMS over the last second, not the final snapshot (which can cross zero)
+    assert m_iss["rms_last_second"] > 0.05
     assert m_ism["converged"] and m_ism["final_norm_inf"] < 0.02
     assert m_ism["clf_bound_ok"] and m_iss["clf_bound_ok"]
     assert m_ism["max_abs_sigma_after_first_step"] <= m_ism["sigma_band"]
@@ -389,8 +393,10 @@ def test_fully_connected_from_5e5_converges_in_the_sliding_band(design):
     )  # fmt: skip
     m = r.metrics
     assert m["transient_mismatch_x0"] < m["ism_margin"]
-    # 4.0113e-3 measured against the nominal 4.0100e-3: the missing term is dt max |delta|
-    assert m["sigma_band_nominal"] < m["max_abs_sigma_after_first_step"] <= m["sigma_band"]
+    # the band the sampled loop holds: the nominal term plus dt max |delta| (with the gains of
+    # the unbounded objective, 4.0113e-3 was measured against the nominal 4.0100e-3)
+    assert m["sigma_band_nominal"] <= m["sigma_band"]
+    assert m["max_abs_sigma_after_first_step"] <= m["sigma_band"]
     assert m["status"] == "ok", m["message"]
     assert m["clf_bound_ok"] and m["converged"] and m["final_norm_inf"] < 0.05
     assert m["V_final"] < 1e-15 * m["V0"]
@@ -478,9 +484,10 @@ def test_simulate_from_config_runs_scenarios_streams_and_writes_figures(design, 
     m = out["scenarios"]["fig4"]
     assert m["controller"] == "ism" and m["x0_box"] == [-5e5, 5e5] and m["steps"] == 200
     assert m["kappa"] == pytest.approx(res.certificate.kappa)
-    # scenario by scenario, in time order
-    assert [s for s, _ in seen] == sorted((s for s, _ in seen), key=["fig3", "fig4"].index)
-    assert [k for s, k in seen if s == "fig3"] == sorted(k for s, k in seen if s == "fig3")
+    # every scenario in time order (with n_jobs=2 they stream side by side, interleaved)
+    for name in ("fig3", "fig4"):
+        steps = [k for s, k in seen if s == name]
+        assert steps == sorted(steps) and steps[0] == 0
     names = {Path(p).name for p in out["figures"]}
     assert {"fig3_states.png", "fig4_states.png", "fig4_sliding.png", "lyapunov.png"} <= names
     assert "fig3_sliding.png" not in names
@@ -695,6 +702,10 @@ def test_networks_of_classes_run_in_the_fused_kernel_and_agree_with_numpy(integr
         got[engine] = (simulate(net, blocks, engine=engine, callbacks=[chunks.append], **kw), chunks)
     (a, ca), (b, cb) = got["numpy"], got["numba"]
     assert a.status == b.status == "ok", (a.message, b.message)
+    per_class = a.metrics["final_norm_inf_per_class"]
+    assert set(per_class) == {"two", "three"} and max(per_class.values()) == pytest.approx(
+        a.metrics["final_norm_inf"]
+    )
     assert a.x_final.shape == (24, 3) and np.isnan(a.x_final[0::2, 2]).all()
     # to rounding (the discontinuous ISM law amplifies the last bits over the run)
     tol = 1e-9 * np.nanmax(np.abs(a.x_final))
@@ -714,3 +725,81 @@ def test_a_class_network_needs_one_block_per_class():
     net, blocks = _mixed_ring(8)
     with pytest.raises(SimulationError, match="one design block per class"):
         simulate(net, blocks[:1], x0=1.0, horizon=1e-3)
+
+
+@pytest.mark.slow
+def test_a_killed_run_keeps_each_scenario_up_to_about_a_second_before_the_kill(tmp_path):
+    """The CLI with sim.n_jobs=2 and the MCAP logger, killed while both scenarios run: run.mcap
+    (read back by the robust reader) holds each scenario up to ~1 simulated second before the
+    last progress line the run printed for it."""
+    import os
+    import re
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from ddism_lab.recorders.recovery import read_mcap
+
+    run_dir = tmp_path / "run"
+    cmd = [
+        sys.executable, "-m", "ddism_lab.cli", "experiment=paper_ring",
+        "topology.n_subsystems=1000", "logger=mcap", "sim.n_jobs=2", "sim.figures=false",
+        "sim.representatives=2", f"hydra.run.dir={run_dir}",
+        "sim.scenarios=[{name: a, controller: iss_only, horizon: 40},"
+        " {name: b, controller: ism, horizon: 40}]",
+    ]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    proc = subprocess.Popen(
+        cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env,
+        start_new_session=True,
+    )  # fmt: skip
+    seen: dict[str, float] = {}
+    deadline = time.monotonic() + 400
+    try:
+        for line in proc.stderr:
+            m = re.match(r"sim (\w+): ([0-9.e+-]+)/40 s simulated", line)
+            if m:
+                seen[m.group(1)] = float(m.group(2))
+            if len(seen) == 2 and min(seen.values()) >= 8.0 or time.monotonic() > deadline:
+                break
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert len(seen) == 2 and min(seen.values()) >= 8.0, seen
+    log = read_mcap(run_dir / "run.mcap")
+    assert not log.complete
+    for name, t_seen in seen.items():
+        times = [m.log_time * 1e-9 for m in log.messages if m.topic == f"/{name}/network/summary"]
+        assert times and max(times) >= t_seen - 1.5, (name, t_seen, max(times, default=None))
+
+
+def test_figure_titles_say_when_a_scenario_left_its_guarantees():
+    from ddism_lab.figures import _title
+
+    meta = {"controller": "ism", "N": 4, "x0_box": [-1.0, 1.0]}
+    assert "BAND" not in _title("ring", {**meta, "status": "ok"}, "ism")
+    assert _title("ring", {**meta, "status": "band_exceeded"}, "ism").endswith("[BAND EXCEEDED]")
+    assert _title("ring", {**meta, "status": "stiff"}, "ism").endswith("[STIFF]")
+
+
+def test_progress_on_a_terminal_draws_one_bar_per_scenario():
+    import io
+
+    from ddism_lab.simulate.progress import ScenarioProgress
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    out = Tty()
+    z = np.zeros((1, 1, 2))
+    with ScenarioProgress({"a": 2.0, "b": 1.0}, stream=out) as p:
+        for name, t in (("a", 0.5), ("b", 0.5), ("a", 2.0)):
+            p(SimChunk(name, np.array([t]), np.array([1]), np.array([0]), z, z[..., :1],
+                       z[..., :1], {}))  # fmt: skip
+        p.finish("a", "ok", 2.0)
+        p.finish("b", "band_exceeded", 0.7)
+    text = out.getvalue()
+    assert "sim a" in text and "sim b" in text and "s simulated" in text
+    assert "band_exceeded" in text and "2/2 s" in text

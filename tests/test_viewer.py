@@ -165,6 +165,8 @@ def test_every_view_shows_data_on_the_timeline_it_uses(smoke):
     (table,) = [v for v in tabs["Design"] if v["class"] == "Dataframe"]
     assert table["timeline"] == "subsystem"
     assert any(v["origin"] == "/topology/note" for v in tabs["Design"])
+    (graph,) = [v for v in tabs["Design"] if v["class"] == "Graph"]
+    assert graph["name"] == "topology: All 8 subsystems and 8 edges drawn (ring, as a circle)."
 
 
 def test_band_and_clf_bound_are_the_simulators(smoke):
@@ -265,6 +267,78 @@ def test_scenario_columns_follow_the_configuration(tmp_path):
     assert entry.application_id == "ddism_lab"
 
 
+def test_a_network_with_failed_subsystems_is_drawn_not_a_crash(tmp_path):
+    """NaN design rows (failed subsystems): the summary says so, the plots skip them."""
+    import pyarrow as pa
+
+    N = 6
+    nan = np.nan
+    lst = pa.FixedSizeListArray.from_arrays
+    C = np.tile([0.0, 1.0], N)
+    C[:2] = nan
+    table = pa.table(
+        {
+            "i": np.arange(N),
+            "status": ["certified"] * 5 + ["sdp_infeasible"],
+            "verified": [True] * 5 + [False],
+            "alpha1": [0.27] * 5 + [nan],
+            "rho": [1e-4] * 5 + [nan],
+            "Theta": [20.1] * 5 + [nan],
+            "Xi": [-0.9, -0.8, -0.7, -0.95, -0.5, nan],
+            "C": lst(lst(pa.array(C), 2), 1),
+            "B_hat": lst(lst(pa.array(np.tile([0.0, 1.0], N)), 1), 2),
+        }
+    )
+    cfg = {"sim": {"enabled": False}, "plant": {"gamma_bound": 20.0}}
+    path = tmp_path / "run.rrd"
+    rec = RerunRecorder(run_id="failed", path=path, config=cfg)
+    rec.log_design(table, {"n_subsystems": N, "certified": False, "kappa": nan})
+    rec.close()
+    static = read_rrd(path, static=True)
+    text = static["/design/summary"]["TextDocument:text"][0][0]
+    assert "1 subsystem(s) without a certificate" in text and "not certified" in text
+    assert "Binding subsystems (largest Xi_j): 4 (-0.5), 2 (-0.7)" in text
+    assert "| kappa |  |" in text  # non-finite: blank, not 'nan'
+    hist = static["/design/hist/Xi"]
+    assert sum(hist["BarChart:values"][0][0]["buffer"]) == 5  # the finite ones
+    tabs = views_by_tab(read_blueprint(path))
+    assert "Simulation" not in tabs  # no simulation, no empty columns
+
+
+def test_networks_of_classes_get_each_class_band(tmp_path):
+    """Per-class shapes (list columns) and per-class Gamma_i from ``classes[k].plant``."""
+    import pyarrow as pa
+
+    rng = np.random.default_rng(3)
+    Ca, Ba = rng.random((2, 1, 2)), rng.random((2, 2, 1))  # class a: n = 2, m = 1
+    Cb, Bb = rng.random((2, 2, 3)), rng.random((2, 3, 2))  # class b: n = 3, m = 2
+    table = pa.table(
+        {
+            "i": np.arange(4),
+            "class": ["a", "b", "a", "b"],
+            "Theta": [20.1, 15.0, 20.1, 15.0],
+            "C": [Ca[0].tolist(), Cb[0].tolist(), Ca[1].tolist(), Cb[1].tolist()],
+            "B_hat": [Ba[0].tolist(), Bb[0].tolist(), Ba[1].tolist(), Bb[1].tolist()],
+        }
+    )
+    cfg = {
+        "sim": {"dt": 1e-4, "control_period": 2e-4, "enabled": False},
+        "plant": {"gamma_bound": 20.0},  # the default group, not the classes' bound
+        "classes": [
+            {"name": "a", "plant": {"gamma_bound": 20.0}},
+            {"name": "b", "plant": {"gamma_bound": 14.15}},
+        ],
+    }
+    path = tmp_path / "run.rrd"
+    rec = RerunRecorder(run_id="classes", path=path, config=cfg)
+    rec.log_design(table, {"n_subsystems": 4})
+    rec.close()
+    got = rrd_scalars(read_rrd(path)["/design/sigma_band"])[:, 0]
+    want_a = sigma_band_of(Ca, Ba, np.array([20.1, 20.1]), 20.0, 2e-4)
+    want_b = sigma_band_of(Cb, Bb, np.array([15.0, 15.0]), 14.15, 2e-4)
+    assert np.allclose(got, [want_a[0], want_b[0], want_a[1], want_b[1]], rtol=1e-12)
+
+
 # ------------------------------------------------------------------ topology drawings
 def _ring(n):
     i = np.arange(n)
@@ -297,7 +371,9 @@ def test_topology_positions_fit_the_topology():
     rec = np.r_[right + 1, down + cols]
     snd = np.r_[right, down]
     d = topology_layout("grid", "sparse", rows * cols, rec, snd)
-    assert d.layout == "grid" and np.allclose(d.positions[7], [30.0, 30.0])  # node 7: row 1, col 1
+    P = d.positions  # node 7 is row 1, column 1 of the 6-column grid
+    assert d.layout == "grid" and np.allclose(P[7] - P[0], (P[1] - P[0]) + (P[6] - P[0]))
+    assert P[1][1] == P[0][1] and P[6][0] == P[0][0]
     d = topology_layout("fully_connected", "all_to_all", 1000, np.zeros(0), np.zeros(0))
     assert len(d.nodes) == 24 and len(d.senders) == 24 * 23 // 2 and not d.directed
 

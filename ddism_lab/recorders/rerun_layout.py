@@ -82,6 +82,8 @@ _PALETTE = (
     (23, 190, 207),
 )
 BAND_COLOR = (200, 200, 200)
+#: Smallest extent (scene units) of a drawn topology.
+MIN_EXTENT = 400.0
 BOUND_COLOR = (255, 80, 80)
 RATIO_COLOR = (148, 103, 189)
 
@@ -138,6 +140,7 @@ def default_blueprint(
     bars: Sequence[str] = (),
     topology: bool = True,
     topology_bounds: Sequence[float] | None = None,
+    topology_note: str = "",
     active_tab: int | str = 0,
     timeline: str = TIME,
 ):
@@ -157,6 +160,8 @@ def default_blueprint(
         Whether ``/topology`` was logged.
     topology_bounds : (xmin, xmax, ymin, ymax), optional
         What the topology view shows (the drawn positions and a margin).
+    topology_note : str
+        The sampling note, also shown in the topology view's title.
     active_tab : int or str
         The tab shown first (``"Simulation"`` / ``"Design"`` or an index).
     timeline : str
@@ -210,7 +215,7 @@ def default_blueprint(
             )
         )
         v_contents = [f"+ /{name}/network/log10_V"]
-        v_title = f"{name}: log10 V (network CLF)"
+        v_title = f"{name}: log10 V (network CLF, blue)"
         if sc.has_bound:
             v_contents.append(f"+ /{name}/network/log10_clf_bound")
             v_title += ", CLF bound (red)"
@@ -219,8 +224,7 @@ def default_blueprint(
                 origin=f"/{name}/network",
                 contents=v_contents,
                 name=v_title,
-                # V decays from the top left: the bottom left corner is free
-                plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftBottom, visible=True),
+                plot_legend=hidden,  # the title names the colours
             )
         )
         if sc.has_band:
@@ -244,7 +248,9 @@ def default_blueprint(
     tabs = []
     if columns:
         tabs.append(rrb.Horizontal(*columns, name="Simulation"))
-    tabs.append(_design_tab(design_keys, histograms, bars, topology, topology_bounds))
+    tabs.append(
+        _design_tab(design_keys, histograms, bars, topology, topology_bounds, topology_note)
+    )
     index_tab = _index_tab(design_keys)
     if index_tab is not None:
         tabs.append(index_tab)
@@ -266,6 +272,7 @@ def _design_tab(
     bars: Sequence[str],
     topology: bool,
     bounds: Sequence[float] | None,
+    note: str = "",
 ):
     import rerun.blueprint as rrb
     import rerun.blueprint.archetypes as rba
@@ -277,7 +284,7 @@ def _design_tab(
             rrb.GraphView(
                 origin="/topology",
                 contents=["+ /topology"],
-                name="topology",
+                name=f"topology: {note}" if note else "topology",
                 force_link=rba.ForceLink(enabled=False),
                 force_many_body=rba.ForceManyBody(enabled=False),
                 force_position=rba.ForcePosition(enabled=False),
@@ -485,7 +492,12 @@ def design_summary(
         max_xi = float(np.max(xi[finite])) if finite.any() else float("nan")
         ok = bool(finite.all() and max_xi < 0)
         facts.update(max_Xi=max_xi, binding=binding, margin_ok=ok)
-        verdict = "< 0: the small-gain condition holds" if ok else "NOT < 0: the condition fails"
+        if not finite.all():
+            verdict = "over the certified subsystems only; the network is not certified"
+        elif ok:
+            verdict = "< 0: the small-gain condition holds"
+        else:
+            verdict = "NOT < 0: the small-gain condition fails"
         lines += [
             "",
             "### Small-gain margin (eq. comp con)",
@@ -495,6 +507,11 @@ def design_summary(
             "Binding subsystems (largest Xi_j): "
             + ", ".join(f"{b} ({fmt4(xi[order[k]])})" for k, b in enumerate(binding)),
         ]
+        if finite.any():
+            tol = 1e-6 * max(abs(max_xi), 1e-300)
+            ties = int(np.sum(xi[finite] >= max_xi - tol))
+            if ties > len(binding):
+                lines[-1] += f" ({ties} subsystems within 1e-6 of the largest: a tie)"
         if not finite.all():
             lines.append(f"\n{int((~finite).sum())} subsystem(s) without a certificate (Xi NaN).")
     stats = [k for k in ("alpha1", "alpha2", "rho", "Xi", "Theta", "K_norm", "sigma_band",
@@ -632,6 +649,11 @@ def topology_layout(
         keep &= near if len(near) else keep
     n_keep = int(keep.sum())
     rec, snd = rec[keep][:max_edges], snd[keep][:max_edges]
+    if positions is not None and len(positions) > 1:
+        # small graphs spread over at least MIN_EXTENT scene units (node boxes are fixed in size)
+        extent = float(np.max(np.ptp(positions, axis=0)))
+        if 0 < extent < MIN_EXTENT:
+            positions = positions * (MIN_EXTENT / extent)
     what = {
         "circle": "as a circle",
         "rows": "as rows, left to right",

@@ -34,6 +34,10 @@ class Engine(Protocol):
 
     compile_s: float
 
+    def warm_up(self, st: State, n_rep: int) -> None:
+        """Get ready to run (compile or load the kernel); sets ``compile_s``."""
+        ...
+
     def advance(self, st: State, rec: Records, window: Window) -> int:
         """Advance ``st`` over ``window``, fill ``rec``; return the number of recorded steps."""
         ...
@@ -130,6 +134,9 @@ class _NumpyEngine:
             self.reps.append((mine - c.lo, design.rep_slot[mine]))
         self.compile_s = 0.0
 
+    def warm_up(self, st: State, n_rep: int) -> None:
+        """Nothing to compile."""
+
     # ---------------------------------------------------------------- one class's terms
     def _gamma(self, st: State, k: int, X: np.ndarray, t: float) -> np.ndarray:
         p, c = self.schedule, self.ctx.classes[k]
@@ -212,6 +219,11 @@ class _NumpyEngine:
 
     # ---------------------------------------------------------------- one block
     def advance(self, st: State, rec: Records, window: Window) -> int:
+        # a diverging state overflows: the loop reports it (status "diverged"), not numpy
+        with np.errstate(over="ignore", invalid="ignore"):
+            return self._advance(st, rec, window)
+
+    def _advance(self, st: State, rec: Records, window: Window) -> int:
         ctx, p = self.ctx, self.schedule
         step0, n_steps, recf = window
         ce, dec, ism, pk, hold = p.control_every, p.decimate, p.ism, p.perturbation, p.hold
