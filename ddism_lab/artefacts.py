@@ -25,7 +25,7 @@ import numpy as np
 
 from ddism_lab import __version__
 from ddism_lab.config import RunSettings
-from ddism_lab.design.algorithm import DesignBlock
+from ddism_lab.design.algorithm import DesignBlock, design_summary
 from ddism_lab.design.compose import NetworkCertificate
 from ddism_lab.design.status import Status
 from ddism_lab.network_design import NetworkDesign
@@ -244,16 +244,8 @@ def _class_metrics(c, b: DesignBlock, reports: list, s: RunSettings) -> dict:
         "failures": _failures([b]),
         "rounds": [r.to_dict() for r in reports],
         "extremes": extremes([b]),
-        "design": _design_summary(b, reports),
+        "design": design_summary(b, reports),
     }
-
-
-def _design_summary(b: DesignBlock, reports: list) -> dict | None:
-    """The designer's own summary of a class (extremes, failures by round, first cause)."""
-    from ddism_lab.design import algorithm
-
-    summary = getattr(algorithm, "design_summary", None)  # issue 11 (design helper)
-    return summary(b, reports) if summary is not None else None
 
 
 def _first_failure(design: NetworkDesign, classes: list[dict]) -> str:
