@@ -313,7 +313,7 @@ def test_failed_run_exits_nonzero_with_reason(tmp_path):
     )
     assert proc.returncode == 1
     last = proc.stderr.strip().splitlines()[-1]
-    assert last.startswith("ddism-lab: FAILED:") and "small-gain condition fails" in last
+    assert last.startswith("ddism-lab: not certified:") and "small-gain condition fails" in last
     # artefacts are still written
     assert list(env_root.glob("outputs/runs/smoke/*/metrics.json"))
 

@@ -66,7 +66,6 @@ SPECTRAL_RULES = ("auto", "always", "off")
 
 from ddism_lab.errors import ISSSettingsError  # noqa: E402 - defined in ddism_lab.errors
 
-
 #: the simulator's default step (conf/sim/default.yaml), used when the sim group gives none
 DEFAULT_SIM_DT = 1e-4
 
