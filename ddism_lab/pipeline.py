@@ -106,7 +106,7 @@ class RunResult:
         return self.design.reports[0] if len(self.design.reports) == 1 else self.design.reports
 
 
-def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
+def run(cfg: Any, out_dir: str | Path | None = None, *, mark_complete: bool = True) -> RunResult:
     """Run one experiment: validate, design (Algorithm 1), compose, simulate, write artefacts.
 
     Parameters
@@ -116,6 +116,8 @@ def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
         heterogeneous (see :mod:`ddism_lab.network`).
     out_dir : path, optional
         Where artefacts go; defaults to Hydra's run directory, or no files when neither.
+    mark_complete : bool
+        Write ``COMPLETE`` at the end (the CLI passes False and writes it itself, last).
 
     Returns
     -------
@@ -143,7 +145,7 @@ def run(cfg: Any, out_dir: str | Path | None = None) -> RunResult:
     if draw is not None:
         metrics["sim"]["figures"] = draw()
     metrics["guarantees"] = _guarantees(design, settings, plain, out)
-    _finish(out, metrics)  # metrics.json with the figures, COMPLETE
+    _finish(out, metrics, mark_complete)  # metrics.json with the figures, COMPLETE
     return RunResult(metrics, design, out, lines)
 
 
@@ -195,11 +197,12 @@ def _write_metrics(out: Path | None, metrics: dict) -> None:
         write_json_atomic(out / "metrics.json", metrics)
 
 
-def _finish(out: Path | None, metrics: dict) -> None:
+def _finish(out: Path | None, metrics: dict, mark_complete: bool = True) -> None:
     if out is None:
         return
     write_json_atomic(out / "metrics.json", metrics)
-    (out / "COMPLETE").write_text("ok\n")
+    if mark_complete:
+        (out / "COMPLETE").write_text("ok\n")
 
 
 def _simulate_and_record(design, settings, table, out, plain, *, log_fn):

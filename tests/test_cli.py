@@ -104,8 +104,9 @@ def test_bad_override_fails_fast_naming_the_key(tmp_path, override, key):
     assert key in proc.stderr
     assert "Traceback" not in proc.stderr and "Traceback" not in proc.stdout
     assert len(proc.stderr.strip().splitlines()) <= 8
-    # nothing was designed
+    # nothing was designed; the folder is marked
     assert not list(tmp_path.rglob("metrics.json")) and not list(tmp_path.rglob("design.parquet"))
+    assert len(list(tmp_path.rglob("FAILED"))) == 1
     assert elapsed < 30
 
 
@@ -189,6 +190,9 @@ def test_table_of_the_sweep_matches_metrics(sweep, tmp_path):
         assert Path(row["run"]).resolve() == job.resolve()
         m = json.loads((job / "metrics.json").read_text())
         for col, key in METRIC_COLUMNS.items():
+            if col == "T":  # the horizons used, with their shares: "10 (100 %)"
+                assert str(row[col]).startswith(f"{m[key]} ("), (col, row[col], m[key])
+                continue
             assert row[col] == m[key], (col, row[col], m[key])
         assert bool(row["certified"]) is m["certified"] and row["status"] == "complete"
         assert row["T"].startswith(f"{m['T']} (")  # the horizons used, from design.parquet
@@ -218,3 +222,90 @@ def test_resumed_sweep_runs_only_the_missing_jobs(sweep, tmp_path):
     assert (sweep_dir / "2" / "metrics.json").stat().st_mtime_ns > before["2"]
     for j in ("2", "3"):
         assert job_is_complete(sweep_dir / j)
+
+
+# ------------------------------------------------------------------------------ help, user trees
+def test_help_says_what_the_tool_does(capsys):
+    from ddism_lab.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main(["--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    for text in ("Theorem 2", "== Config groups", "experiment: ", "paper_ring", "== Exit codes",
+                 "130 interrupted", "== Where outputs go", "ddism-table", "COMPLETE"):
+        assert text in out, text
+
+
+def test_table_help_lists_examples_and_exit_codes(capsys):
+    from ddism_lab.cli import table_main
+
+    with pytest.raises(SystemExit) as info:
+        table_main(["--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert "examples:" in out and "exit codes:" in out
+
+
+MINE = """# @package _global_
+defaults:
+  - override /topology: line
+experiment_name: mine
+topology:
+  n_subsystems: 6
+  weight: 0.01
+parallel:
+  n_jobs: 1
+  progress: false
+"""
+
+
+@pytest.mark.parametrize("how", ["config-dir", "searchpath"])
+def test_experiment_from_a_user_tree_runs_unquoted(tmp_path, monkeypatch, capsys, how):
+    """``ddism-lab --config-dir DIR experiment=mine`` (and hydra.searchpath=[file://DIR])."""
+    from ddism_lab.cli import main
+
+    tree = tmp_path / "mine"
+    (tree / "experiment").mkdir(parents=True)
+    (tree / "experiment" / "mine.yaml").write_text(MINE)
+    monkeypatch.setenv("DDISM_ROOT", str(tmp_path))
+    where = (["--config-dir", str(tree)] if how == "config-dir"
+             else [f"hydra.searchpath=[file://{tree}]"])
+    main([*where, "experiment=mine", "sim.enabled=false"])
+    (run,) = (tmp_path / "outputs" / "runs" / "mine").iterdir()
+    assert job_is_complete(run)
+    assert json.loads((run / "metrics.json").read_text())["N"] == 6
+    with pytest.raises(SystemExit) as info:  # a typo still gets the one-line list
+        main([*where, "experiment=mien"])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert "experiment=mien: no such option" in err and "mine" in err and str(tree) in err
+
+
+def test_readme_test_command_runs_the_doctests():
+    import tomllib
+
+    opts = tomllib.loads((Path(__file__).resolve().parent.parent / "pyproject.toml").read_text())
+    pytest_opts = opts["tool"]["pytest"]["ini_options"]
+    assert "ddism_lab" in pytest_opts["testpaths"]
+    assert "--doctest-modules" in pytest_opts["addopts"]
+
+
+def test_progress_prints_plain_lines_when_not_a_terminal(monkeypatch):
+    import io
+
+    from ddism_lab.progress import LineProgress, progress
+
+    monkeypatch.delenv("DDISM_PROGRESS", raising=False)
+    out = io.StringIO()
+    with progress(total=8.0, desc="simulate ism", unit="s", file=out, min_interval=0) as bar:
+        assert isinstance(bar, LineProgress)
+        for _ in range(4):
+            bar.update(2.0)
+    lines = out.getvalue().splitlines()
+    assert "\r" not in out.getvalue() and len(lines) == 5  # the start and one per update
+    assert lines[-1].startswith("simulate ism: 8/8 s (100%)")
+    monkeypatch.setenv("DDISM_PROGRESS", "bar")
+    bar = progress(total=1, desc="x", file=io.StringIO())
+    assert type(bar).__name__ == "tqdm" or "tqdm" in type(bar).__module__
+    bar.close()
