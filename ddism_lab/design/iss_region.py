@@ -1,0 +1,196 @@
+"""Beyond the paper's single solve: the raised ``cond(Phi)`` cap and the LMI spectral region.
+
+``ISSSettings.spectral_rule`` (usable gains): where the data-based closed loop ``F_1 = E Y P``
+has modes outside the disk ``|lambda + w/2| <= w/2`` (``w = nu / h``), Theorem 2 is solved again
+with that LMI region (linear in ``Phi`` and ``Gamma``, so the certificate stays the paper's).
+Split out of :mod:`ddism_lab.design.iss`, which re-exports the public names.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ddism_lab.design.direct import assemble_batch, solve_assembled
+from ddism_lab.design.status import HINTS, Status
+
+__all__ = ["in_region", "CAP_RELAX"]
+
+
+def in_region(lam: np.ndarray, omega: float, rtol: float = 1e-3) -> np.ndarray:
+    """Whether eigenvalues lie in the disk of centre ``-omega/2`` and radius ``omega/2``.
+
+    The LMI region of ``ISSSettings.spectral_rule``: ``|lambda| <= omega`` and, for the step
+    ``h = nu / omega``, ``|1 + h lambda| <= 1`` (explicit Euler stable; lightly damped fast
+    oscillations are outside). ``rtol`` relative to ``omega`` absorbs the solver's tolerance.
+
+    Examples
+    --------
+    >>> in_region(np.array([-1.0, -3 + 921j]), 2000.0)
+    array([ True, False])
+    """
+    return np.abs(np.asarray(lam) + 0.5 * omega) <= 0.5 * omega * (1 + rtol)
+
+
+def _resolve(
+    rows, out, Gam, M1, M2s, nscale, kappa, mu, settings, *, n, m, Q, cond_cap, omega, resolved
+):
+    """Theorem 2 again for ``rows`` (cap ``cond_cap``, LMI region of ``omega`` if finite).
+
+    Rows solved are written into ``out`` / ``Gam`` as certified (pending verification);
+    returns the rows still unsolved and their solver labels.
+    """
+    gain = Q is not None
+    disk = np.isfinite(omega)
+    A_d, b_d = assemble_batch(
+        M1[rows],
+        M2s[rows],
+        kappa[rows],
+        mu[rows],
+        lmi_margin=settings.lmi_margin,
+        cond_cap=cond_cap,
+        objective=settings.objective,
+        Q1=Q[0][rows] if gain else None,
+        Q2=Q[1][rows] if gain else None,
+        disk=np.full(len(rows), omega) if disk else None,
+    )
+    left, labels = [], []
+    for j, r in enumerate(rows):
+        ts = time.perf_counter()
+        try:
+            status, Phi_r, Gam_r = solve_assembled(
+                A_d[j],
+                b_d[j],
+                n,
+                M2s.shape[2],
+                settings.objective,
+                settings.max_iter,
+                m=m if gain else 0,
+                gain_weight=settings.gain_weight if gain else 0.0,
+                disk=disk,
+            )
+        except (ValueError, ArithmeticError, RuntimeError) as exc:
+            status, Phi_r = f"solver error ({exc})", None
+        out.t_sdp[r] += time.perf_counter() - ts
+        tag = f"cap={cond_cap:g}" + (",region" if disk else "")
+        out.solver_status[r] = f"{out.solver_status[r]}+{tag}:{status}".lstrip("+")
+        if status in ("optimal", "optimal_inaccurate") and Phi_r is not None:
+            out.Phi[r] = 0.5 * (Phi_r + Phi_r.T)
+            Gam[r] = Gam_r / nscale[r][:, None]
+            out.status[r] = int(Status.CERTIFIED)
+            out.messages[r] = ""
+            resolved[r] = True
+        else:
+            left.append(r)
+            labels.append(status)
+    return np.asarray(left, dtype=np.int64), labels
+
+
+def _closed_loop_modes(out, Gam, M1, M2, r) -> np.ndarray:
+    """Eigenvalues of the data-based ``F_1 = E Y P = (M1 Phi + M2 Gamma) Phi^-1``."""
+    with np.errstate(all="ignore"):
+        try:
+            F1 = (M1[r] @ out.Phi[r] + M2[r] @ Gam[r]) @ np.linalg.inv(out.Phi[r])
+            return np.linalg.eigvals(F1)
+        except np.linalg.LinAlgError:
+            return np.array([np.inf])
+
+
+#: factors on ``design.cond_cap`` tried where the capped SDP is infeasible (max_alpha1)
+CAP_RELAX = (1.0, 1e2, 1e4)
+
+
+def _usable_passes(
+    out, Gam, M1, M2, M2s, nscale, kappa, mu, settings, *, n, m, Q, always, M1_re, resolved
+):
+    """Beyond the paper's single solve: relax the cap on ``cond(Phi)``, then the LMI region.
+
+    1. ``max_alpha1`` caps ``cond(Phi)`` (``design.cond_cap``); where that makes the SDP
+       infeasible (long chains of integrators need ill-conditioned Lyapunov matrices), the cap
+       is raised by ``CAP_RELAX`` (Theorem 2 itself has no cap).
+    2. ``ISSSettings.spectral_rule``: where the closed loop leaves the region (or always), solve
+       again inside it, relaxing the cap likewise; rows the region makes infeasible get
+       ``gain_excessive``.
+    """
+    caps = (
+        [settings.cond_cap * f for f in CAP_RELAX]
+        if settings.objective == "max_alpha1"
+        else [settings.cond_cap]
+    )
+    omega = settings.omega
+    spectral = np.isfinite(omega)
+    S = out.status.shape[0]
+    if not always:
+        rows = np.flatnonzero(out.status == int(Status.SDP_INFEASIBLE))
+        for cap in caps[1:]:
+            if rows.size == 0:
+                break
+            rows, _ = _resolve(
+                rows,
+                out,
+                Gam,
+                M1_re,
+                M2s,
+                nscale,
+                kappa,
+                mu,
+                settings,
+                n=n,
+                m=m,
+                Q=Q,
+                cond_cap=cap,
+                omega=np.inf,
+                resolved=resolved,
+            )
+    if not spectral:
+        return
+    fast = np.full(S, np.nan)
+    need = list(range(S)) if always else []
+    first_failed = (out.status == int(Status.SDP_FAILED)) & (not always)
+    if not always:
+        # the paper's SDP stalled (inaccurate): the region often conditions it, try it too
+        need += [int(r) for r in np.flatnonzero(first_failed)]
+        for r in np.flatnonzero(out.status == int(Status.CERTIFIED)):
+            lam = _closed_loop_modes(out, Gam, M1, M2, r)
+            fast[r] = np.abs(lam).max()
+            if not in_region(lam, omega).all():
+                need.append(r)
+    rows = np.asarray(need, dtype=np.int64)
+    labels: list[str] = []
+    for cap in caps:
+        if rows.size == 0:
+            return
+        rows, labels = _resolve(
+            rows,
+            out,
+            Gam,
+            M1_re,
+            M2s,
+            nscale,
+            kappa,
+            mu,
+            settings,
+            n=n,
+            m=m,
+            Q=Q,
+            cond_cap=cap,
+            omega=omega,
+            resolved=resolved,
+        )
+    for r, status in zip(rows, labels, strict=True):
+        if first_failed[r]:  # it was not certified before the region either
+            out.messages[r] += f" (and with the LMI region: {status})"
+            continue
+        out.status[r] = int(Status.GAIN_EXCESSIVE)
+        seen = (
+            f"the paper's SDP gives a data-based closed loop F_1 with modes outside the disk "
+            f"|lambda + w/2| <= w/2 (fastest |lambda|={fast[r]:.3g} rad/s)"
+            if np.isfinite(fast[r])
+            else "design.spectral_rule=always"
+        )
+        out.messages[r] = (
+            f"{seen}, w = design.step_fraction / design.step = {settings.step_fraction:g} / "
+            f"{settings.step:g} s = {omega:.4g} rad/s, and the SDP with that region is {status} "
+            f"(cond(Phi) cap up to {caps[-1]:g}); {HINTS[Status.GAIN_EXCESSIVE]}"
+        )
