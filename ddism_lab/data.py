@@ -402,7 +402,10 @@ def estimate_derivative(X: np.ndarray, settings: CollectionSettings) -> np.ndarr
     ``forward``: ``(x_{k+1} - x_k) / tau``; ``central``: ``(x_{k+1} - x_{k-1}) / (2 tau)``;
     ``savgol``: Savitzky-Golay differentiator (least-squares polynomial of ``savgol_order``
     over ``savgol_window`` samples); ``tv``: total-variation regularised differentiation
-    (:func:`ddism_lab.derivatives.tv_derivative`).
+    (:func:`ddism_lab.derivatives.tv_derivative`). A series (last axis) with NaN or inf states
+    (the open loop blew up during collection) gets non-finite derivatives whatever the
+    estimator (``savgol``: NaN over the whole series; scipy would raise), so its subsystem is
+    reported ``data_invalid`` by the design instead of the shard being lost.
     """
     tau = settings.tau
     out = np.full_like(X, np.nan)
@@ -413,15 +416,28 @@ def estimate_derivative(X: np.ndarray, settings: CollectionSettings) -> np.ndarr
     elif settings.derivative == "savgol":
         from scipy.signal import savgol_filter
 
-        out = savgol_filter(
-            X,
-            settings.savgol_window,
-            settings.savgol_order,
-            deriv=1,
-            delta=tau,
-            axis=-1,
-            mode="interp",
-        )
+        def sg(a: np.ndarray) -> np.ndarray:
+            return savgol_filter(
+                a,
+                settings.savgol_window,
+                settings.savgol_order,
+                deriv=1,
+                delta=tau,
+                axis=-1,
+                mode="interp",
+            )
+
+        # scipy refuses NaN/inf (a blown-up collection): such a series gets NaN derivatives,
+        # as forward differences would give, and its subsystem is data_invalid (not a crash)
+        good = np.isfinite(X).all(axis=-1)
+        if good.all():
+            out = sg(X)
+        else:
+            # the dtype savgol_filter returns (float32 stays, the rest becomes float64)
+            dt = X.dtype if X.dtype in (np.float32, np.float64) else np.dtype(np.float64)
+            out = np.full(X.shape, np.nan, dtype=dt)
+            if good.any():
+                out[good] = sg(X[good])
     elif settings.derivative == "tv":
         from ddism_lab.derivatives import tv_derivative
 

@@ -93,3 +93,36 @@ def test_noise_is_added_and_noise_free_data_are_unchanged():
 def test_bad_settings(kw, key):
     with pytest.raises(DataError, match=key):
         CollectionSettings(**kw)
+
+
+@pytest.mark.parametrize("estimator", ["savgol", "forward", "central", "tv"])
+def test_blown_up_states_give_nan_derivatives_and_data_invalid(estimator):
+    """A PRBS held 5 samples at amplitude 100 drives some paper subsystems to overflow: those
+    subsystems get NaN derivatives (and the design's data check ``data_invalid``) instead of the
+    estimator raising and the whole shard being lost; the others are estimated as usual."""
+    from ddism_lab.design.iss import ISSSettings, check_data_batch, data_matrices
+    from ddism_lab.design.status import Status
+    from ddism_lab.dictionary import Dictionary
+
+    kw = dict(T=60, excitation="prbs", prbs_hold=5, amplitude=100.0, derivative=estimator)
+    with np.errstate(all="ignore"):
+        ds = _collect(S=8, **kw)
+    bad = ~np.isfinite(ds.X).reshape(8, -1).all(axis=1)
+    assert 0 < bad.sum() < 8  # the setting blows some subsystems up, not all
+    dots = np.isfinite(ds.Xdot).reshape(8, -1).all(axis=1)
+    assert not dots[bad].any()  # blown up: non-finite derivatives
+    assert dots[~bad].all()  # the others untouched by their neighbours' overflow
+    # a healthy subsystem's estimate does not depend on sharing a shard with blown-up ones
+    good = int(np.flatnonzero(~bad)[0])
+    with np.errstate(all="ignore"):
+        alone = _collect(idx=[good], **kw)
+    np.testing.assert_array_equal(alone.Xdot[0], ds.Xdot[good])
+    # the design's data check turns them into a status, not a crash
+    dic = Dictionary.paper_extended()
+    with np.errstate(all="ignore"):
+        Delta, E = data_matrices(dic, ds.X, ds.Xdot, ds.DW())
+        Deltabar, Ebar = data_matrices(dic, ds.Xbar, ds.Xdotbar, ds.DWbar())
+        status, msgs, _ = check_data_batch(Delta, Deltabar, ds.U, E, Ebar, ISSSettings())
+    assert (status[bad] == int(Status.DATA_INVALID)).all()
+    assert all("NaN or inf" in msgs[r] for r in np.flatnonzero(bad))
+    assert not (status[~bad] == int(Status.DATA_INVALID)).any()
