@@ -14,8 +14,11 @@ parallel:
   n_jobs: 1
   progress: false
 paper: {}
-# short closed-loop scenarios so the end-to-end check stays quick
+# short closed-loop scenarios so the end-to-end check stays quick: for 8 subsystems one process
+# is faster than starting scenario workers, and PNG figures suffice for a first look
 sim:
+  n_jobs: 1
+  figure_formats: [png]
   scenarios:
     - name: iss_only
       controller: iss_only
