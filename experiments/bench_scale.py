@@ -17,6 +17,7 @@ Usage::
     python experiments/bench_scale.py                 # all cases
     python experiments/bench_scale.py --quick         # tree 4095 + ring 2000 only
     python experiments/bench_scale.py --quick ism.region=0   # without the 5e5 precision screen
+    python experiments/bench_scale.py --tree          # tree 4095 only (issue 13's case)
 """
 
 from __future__ import annotations
@@ -134,6 +135,7 @@ def one_case(topology: str, N: int, extra: list[str] | None = None) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--tree", action="store_true", help="the binary tree N=4095 only")
     ap.add_argument("--sample", type=int, default=40)
     ap.add_argument("--one", nargs=2, metavar=("TOPOLOGY", "N"))
     ap.add_argument(
@@ -143,8 +145,8 @@ def main(argv=None) -> int:
     if a.one:
         print(json.dumps(one_case(a.one[0], int(a.one[1]), a.overrides)))
         return 0
-    cases = [("binary_tree", 4095), ("ring", 2000)]
-    if not a.quick:
+    cases = [("binary_tree", 4095)] if a.tree else [("binary_tree", 4095), ("ring", 2000)]
+    if not (a.quick or a.tree):
         cases += [("ring", 20000), ("ring", 100000)]
     print(f"naive baseline (fresh cvxpy Problem per subsystem, literal, serial), sample {a.sample}")
     base = naive_baseline(a.sample)
