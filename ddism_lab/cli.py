@@ -36,6 +36,7 @@ Worker processes end with the run (loky workers die with their parent, also on S
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import json
 import logging
@@ -555,6 +556,31 @@ def _on_sigterm(signum: int, frame: Any) -> None:
     raise Terminated()
 
 
+def _teardown_code() -> int:
+    """The exit code of the invocation being torn down (inside ``main``'s ``finally``)."""
+    exc = sys.exc_info()[1]
+    if isinstance(exc, SystemExit):
+        return exc.code if isinstance(exc.code, int) else int(Exit.ERROR)
+    if exc is not None:
+        return int(Exit.ERROR)
+    return max(_JOB_CODES, default=0)
+
+
+def _exit_on_signal_with(code: int) -> None:
+    """Once every job has ended and been marked: SIGINT/SIGTERM exit with ``code`` at once.
+
+    The teardown (worker shutdown, interpreter exit) has nothing left to interrupt; without
+    this, a Ctrl-C in that window killed a completed run's process with -SIGINT.
+    """
+
+    def _now(signum: int, frame: Any) -> None:
+        os._exit(code)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(ValueError):  # not the main thread
+            signal.signal(sig, _now)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """``ddism-lab``: compose the config with Hydra and run one experiment (or a sweep with -m).
 
@@ -603,10 +629,12 @@ def main(argv: Sequence[str] | None = None) -> None:
         raise SystemExit(int(code)) from None
     finally:
         sys.argv = old_argv
+        if argv is None:  # the console script: a signal during the teardown ends it at once
+            _exit_on_signal_with(_teardown_code())
         from ddism_lab.parallel import shutdown_workers
 
         shutdown_workers()  # the invocation's workers (shared by a sweep's jobs) and Dask client
-        if old_term is not None:
+        if old_term is not None and argv is not None:  # in-process callers get theirs back
             signal.signal(signal.SIGTERM, old_term)
     if _JOB_CODES and max(_JOB_CODES):
         raise SystemExit(max(_JOB_CODES))
