@@ -10,13 +10,14 @@ class and for the network, with the extremes (min/max) of every per-subsystem sc
 written when the design is done (``sim`` pending) and again when the run ends.
 
 Files are replaced atomically (a temporary file, fsync, rename): a killed run never leaves a
-half-written ``metrics.json``.
+half-written ``metrics.json``. JSON is strict (:func:`ddism_lab.util.dumps_strict`): a
+non-finite number (an uncertified run's ``kappa``, a bound that does not exist) is written as
+``null``, never as ``NaN``/``Infinity``.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,7 @@ from ddism_lab.design.algorithm import DesignBlock, design_summary
 from ddism_lab.design.compose import NetworkCertificate
 from ddism_lab.design.status import Status
 from ddism_lab.network_design import NetworkDesign
+from ddism_lab.util import write_json_atomic
 
 __all__ = [
     "design_table",
@@ -48,27 +50,10 @@ _RENAMED = {"kappa": "kappa_i", "mu": "mu_i"}
 
 
 # ---------------------------------------------------------------- files
-def write_json_atomic(path: Path, obj: Any) -> None:
-    """Write JSON to ``path`` via a temporary file and rename (never half-written)."""
-    path = Path(path)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w") as fh:
-        json.dump(obj, fh, indent=2, default=_json_default, allow_nan=True)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+# ``write_json_atomic`` is :func:`ddism_lab.util.write_json_atomic` (imported above): strict JSON,
+# every non-finite number (NaN, +-inf: an uncertified run's kappa, an unset bound) as ``null``,
+# so ``metrics.json`` parses with strict readers (JavaScript's JSON.parse, ``jq``, Python's
+# ``json.loads(text, parse_constant=...)`` raising).
 
 
 def write_config(path: Path, plain: Any) -> None:

@@ -803,3 +803,38 @@ def test_progress_on_a_terminal_draws_one_bar_per_scenario():
     text = out.getvalue()
     assert "sim a" in text and "sim b" in text and "s simulated" in text
     assert "band_exceeded" in text and "2/2 s" in text
+
+
+# ------------------------------------------------------------------ strict JSON (issue 14 item 8)
+def _refuse_constant(name: str):
+    raise ValueError(f"non-standard JSON constant {name} in metrics.json")
+
+
+def test_uncertified_run_writes_strict_json(tmp_path):
+    """An uncertified run's metrics.json is strict JSON: no NaN/Infinity, non-finite as null."""
+    import json
+
+    from hydra import compose, initialize_config_dir
+
+    from ddism_lab.pipeline import run
+
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose(
+            "config",
+            overrides=[
+                "experiment=smoke",
+                "data.noise_std=5",  # no subsystem designs: composition bounds are NaN
+                "design.max_rounds=1",
+                "parallel.n_jobs=1",
+                "parallel.progress=false",
+            ],
+        )
+    res = run(cfg, tmp_path)
+    assert not res.metrics["certified"]
+    design = res.metrics["classes"][0]["design"]
+    assert not math.isfinite(design["max_abs_K"])  # what a lax writer puts as NaN
+    text = (tmp_path / "metrics.json").read_text()
+    m = json.loads(text, parse_constant=_refuse_constant)  # raises on NaN, Infinity, -Infinity
+    assert m["certified"] is False and m["classes"][0]["design"]["max_abs_K"] is None
+    assert m["classes"][0]["rounds"][0]["composition"]["alpha1"] is None
+    assert m["N"] == res.metrics["N"] and m["first_failure"] == res.metrics["first_failure"]
