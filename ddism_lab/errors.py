@@ -12,6 +12,10 @@ Examples
 True
 >>> isinstance(TooLargeError("x"), ConfigError)
 True
+>>> from ddism_lab.simulate import SimConfigError as S
+>>> from ddism_lab.topology import TopologyError as T
+>>> S is SimConfigError and T is TopologyError and S.__module__, T.__module__
+('ddism_lab.simulate', 'ddism_lab.topology')
 """
 
 from __future__ import annotations
@@ -70,15 +74,15 @@ class PlantError(ConfigurationError):
 
 
 class SimConfigError(ConfigurationError):
-    """Bad simulation settings (the ``sim`` group)."""
+    """A simulation setting is wrong; the message names the key (``sim.<key>``) and the fix."""
 
 
 class TopologyError(ConfigurationError):
-    """Bad topology specification (the ``topology`` group)."""
+    """Invalid interconnection data or topology parameters (the ``topology`` group)."""
 
 
 class SimulationError(RuntimeError):
-    """The simulation could not run (not a config error)."""
+    """The simulation cannot run, e.g. a subsystem has no usable design (not a config error)."""
 
 
 # Shown (and pickled) under the module that raises them and re-exports them, so tracebacks,

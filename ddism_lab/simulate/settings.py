@@ -12,10 +12,9 @@ from typing import Any
 
 import numpy as np
 
+# Defined in ddism_lab.errors (one exception module), shown as ddism_lab.simulate.*
+from ddism_lab.errors import SimConfigError, SimulationError  # noqa: F401 - re-exported
 from ddism_lab.util import to_plain as _plain
-
-log = logging.getLogger("ddism_lab")
-
 
 log = logging.getLogger("ddism_lab")
 
@@ -25,18 +24,6 @@ INTEGRATORS = ("euler", "rk4")
 PERTURBATIONS = ("none", "plant", "sine", "random", "step")
 _PERT_CODE = {name: code for code, name in enumerate(PERTURBATIONS)}
 _AGGREGATES = ("V", "norm_x", "max_abs_x", "max_abs_sigma", "u_rms")
-
-
-class SimConfigError(ValueError):
-    """A simulation setting is wrong; the message names the key (``sim.<key>``) and the fix."""
-
-    __module__ = "ddism_lab.simulate"  # its public home
-
-
-class SimulationError(RuntimeError):
-    """The simulation cannot run (e.g. a subsystem has no usable design)."""
-
-    __module__ = "ddism_lab.simulate"
 
 
 def _number(

@@ -17,6 +17,8 @@ from typing import Any, Literal
 import numpy as np
 import scipy.sparse as sp
 
+from ddism_lab.errors import TopologyError
+
 __all__ = ["TopologyError", "Interconnection", "MAX_DENSE_ALL_TO_ALL"]
 
 #: Largest ``N`` for which an all-to-all network may be materialised edge by edge.
@@ -26,11 +28,8 @@ _KINDS = ("sparse", "all_to_all")
 _CACHE_KEYS = ("_csr", "_row_ids")
 
 
-class TopologyError(ValueError):
-    """Invalid interconnection data or topology parameters."""
-
-
-TopologyError.__module__ = "ddism_lab.topology"  # its public home (messages, pickles)
+# TopologyError is defined in ddism_lab.errors (one exception module, a ConfigurationError) and
+# re-exported here; its public home (messages, pickles) is ddism_lab.topology.
 
 
 # ----------------------------------------------------------------------------------------------
