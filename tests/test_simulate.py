@@ -838,3 +838,52 @@ def test_uncertified_run_writes_strict_json(tmp_path):
     assert m["certified"] is False and m["classes"][0]["design"]["max_abs_K"] is None
     assert m["classes"][0]["rounds"][0]["composition"]["alpha1"] is None
     assert m["N"] == res.metrics["N"] and m["first_failure"] == res.metrics["first_failure"]
+
+
+# ------------------------------------------------------------------ the band without perturbation
+def test_unperturbed_band_includes_the_ism_inputs_mismatch():
+    """Gamma_i = 0: the unit-vector law chatters exactly at the true loop's edge h |C B| Theta.
+
+    A user's plant (random_plant(1098) of the generality benchmark) written as config strings.
+    The data-based B^ is off by about 4e-8 relative, so max |sigma| sits 4e-8 above the
+    nominal h |C B^| Theta (far beyond the 1e-16 rounding of sigma = C x + zeta at |C x| < 1);
+    the band adds h (Theta + Gamma) |C (B - B^)| and the scenario is ok.
+    """
+    from ddism_lab.config import compose
+    from ddism_lab.pipeline import run
+
+    cfg = compose(
+        [
+            "experiment=smoke",
+            "topology.n_subsystems=3",
+            "topology.pattern=null",
+            "parallel=sequential",
+            "logger=none",
+            "sim.engine=numpy",
+            "sim.n_jobs=1",
+            "sim.figures=false",
+            "sim.scenarios=[{name: ism, controller: ism, x0_box: 1.0, horizon: 0.02}]",
+            "plant.name=unperturbed",
+            "plant.f=['-0.296*x1 + 0.302*x2 - 0.7092*log(1 + x1**2) - 0.9329*cos(x1)',"
+            "'-1.791*x1 + 1.178*x2 - 0.1356*log(1 + x1**2) - 1.325*cos(x1)']",
+            "plant.B=[[0.014,2.149],[1.822,0.411]]",
+            "plant.gamma=['0','0']",
+            "plant.gamma_bound=0.0",
+            "dictionary=custom",
+            "dictionary.terms=['cos(x1)','cos(x1*x2)','sin(x1*x2)','sin(x1)',"
+            "'log(1 + x1**2)','log(1 + x2**2)']",
+        ]
+    )
+    res = run(cfg)
+    assert res.certificate.certified
+    m = res.metrics["sim"]["scenarios"]["ism"]
+    top, nominal, extra = m["max_abs_sigma_after_first_step"], m["sigma_band_nominal"], m[
+        "sigma_band_input"
+    ]
+    h = 1e-4
+    assert nominal == pytest.approx(h * 1.0, rel=1e-12)  # |C B^| Theta = 1 (C B^ = I)
+    assert top > nominal * (1 + 1e-9)  # beyond the old check's slack: not rounding
+    assert 0 < top - nominal <= extra  # what the ISM input's mismatch accounts for
+    assert extra < 1e-6 * nominal
+    assert m["sigma_band"] == pytest.approx(nominal + extra + h * m["sliding_mismatch"])
+    assert m["status"] == "ok", m["message"]

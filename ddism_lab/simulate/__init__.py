@@ -116,6 +116,7 @@ from worker processes).
 
 from ddism_lab.simulate.bounds import (
     clf_floor,
+    ism_input_mismatch,
     ism_margin,
     sigma_band,
     sigma_band_of,
@@ -151,6 +152,7 @@ __all__ = [
     "SimulationError",
     "clf_floor",
     "draw_initial_states",
+    "ism_input_mismatch",
     "ism_margin",
     "sigma_band",
     "sigma_band_of",

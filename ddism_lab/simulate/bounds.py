@@ -32,10 +32,24 @@ def sigma_band(network: Network, block: Any, *, control_period: float) -> np.nda
 
         eps_i = h (|C_i B_i| (Theta_i + Gamma_i) + max_t |delta_i|)
 
-    as long as ``|delta_i| <= eta_i`` (:func:`ism_margin`). This function returns the first
-    term; the simulator adds ``h max |delta|`` measured along the run (metrics
-    ``sigma_band_nominal``, ``sliding_mismatch`` and ``sigma_band``). ``B_i`` is the
-    data-based estimate of eq. ``lemma_B``.
+    as long as ``|delta_i| <= eta_i`` (:func:`ism_margin`), with ``B_i`` the plant's input
+    matrix. The designer only has the data-based estimate ``B^_i`` of eq. ``lemma_B``, and
+    ``|C_i B_i v| <= (|C_i B^_i| + |C_i (B_i - B^_i)|) |v|``, so the band the sampled loop
+    holds is
+
+        eps_i = h (|C_i B^_i| (Theta_i + Gamma_i) + |C_i (B_i - B^_i)| (Theta_i + Gamma_i)
+                   + max_t |delta_i|).
+
+    The second term is the ISM input's own mismatch (:func:`ism_input_mismatch`): without
+    perturbation (``Gamma_i = 0``) the unit-vector law chatters exactly at the edge
+    ``h |C_i B_i| Theta_i`` of the true loop, so a ``B^_i`` off by 4e-8 relative shows as
+    ``max |sigma|`` 4e-8 above ``h |C_i B^_i| Theta_i`` (seeds 1098 and 1160 of
+    :func:`ddism_lab.generator.random_plant`, where ``|C x|, |zeta| <= 1.2`` make the
+    rounding of ``sigma = C x + zeta`` about 1e-16, four orders smaller). This function
+    returns the first term (computable from the design alone, as the recorders do); the
+    simulator adds ``h`` times the second (metric ``sigma_band_input``) and ``h max |delta|``
+    measured along the run (metrics ``sigma_band_nominal``, ``sliding_mismatch`` and
+    ``sigma_band``, the sum).
 
     Returns
     -------
@@ -64,6 +78,26 @@ def sigma_band_of(
     CB = np.einsum("imn,ink->imk", np.asarray(C, float), np.asarray(B_hat, float))
     norm = np.linalg.norm(CB, 2, axis=(1, 2))
     return control_period * norm * (np.asarray(Theta, float) + gamma_bound)
+
+
+def ism_input_mismatch(network: Network, block: Any) -> np.ndarray:
+    """``(Theta_i + Gamma_i) |C_i (B_i - B^_i)|`` per subsystem: the ISM input's mismatch.
+
+    One held sample of ``u^ISM + gamma_i`` (norm at most ``Theta_i + Gamma_i``) moves
+    ``sigma_i`` by ``h C_i B_i (u^ISM + gamma_i)`` through the plant's ``B_i``, while the
+    nominal band :func:`sigma_band` is computed with the data-based ``B^_i`` (eq.
+    ``lemma_B``); this is the difference's bound (see :func:`sigma_band`). Uses the true
+    plant: a diagnostic of the simulation, unavailable to the designer.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+    """
+    arr = _design_arrays(network, block, "ism")
+    B = np.asarray(Plant(network.plant).B, float)
+    CdB = np.einsum("imn,ink->imk", arr["C"], B[None] - arr["B_hat"])
+    norm = np.linalg.norm(CdB, 2, axis=(1, 2))
+    return norm * (arr["Theta"] + float(network.plant.gamma_bound))
 
 
 def _l1_gain(A: np.ndarray, M: np.ndarray) -> np.ndarray:

@@ -22,6 +22,7 @@ from ddism_lab.network import Network
 from ddism_lab.recorders.base import SimChunk
 from ddism_lab.simulate.bounds import (
     clf_floor,
+    ism_input_mismatch,
     ism_margin,
     sigma_band,
     step_amplification,
@@ -185,7 +186,8 @@ def simulate(
         (max of ``V / (V0 e^{-kappa t} + floor)``), ``max_abs_sigma``,
         ``max_abs_sigma_after_first_step`` (from the first controller update on; equal when
         ``sigma(0) = 0``; ``inf`` when the state turned NaN/inf), ``sigma_band`` (the band the
-        sampled loop holds: ``sigma_band_nominal``, the max of :func:`sigma_band`, plus ``h``
+        sampled loop holds: ``sigma_band_nominal``, the max of :func:`sigma_band`, plus
+        ``sigma_band_input``, ``h`` times the max of :func:`ism_input_mismatch`, plus ``h``
         times ``sliding_mismatch``, the max of the sliding mismatch ``|delta|`` along the run),
         ``step_amplification`` and ``stiff_subsystems`` (see
         :func:`~ddism_lab.simulate.bounds.step_amplification`), ``rms_last_second``
@@ -452,6 +454,7 @@ class _Checks:
     floor: float
     band: float
     kappa: float | None
+    input_band: float  # h max (Theta + Gamma) |C (B - B^)| (see sigma_band), 0 without ISM
     mismatch: float | None
     margin: float | None
     amplification: float
@@ -462,6 +465,7 @@ class _Checks:
         """The checks of every class, combined (floors add up, bands and mismatches take the
         largest, margins the smallest)."""
         floor, band, mismatch, margin, amp, stiff = 0.0, 0.0, 0.0, math.inf, 0.0, 0
+        inb = 0.0
         one = len(ctx.classes) == 1
         for c in ctx.classes:
             net, block = c.view, c.block
@@ -475,12 +479,13 @@ class _Checks:
             amp, stiff = max(amp, float(a.max())), stiff + int((a >= 1).sum())
             if run.ism:
                 band = max(band, float(sigma_band(net, block, control_period=run.h).max()))
+                inb = max(inb, run.h * float(ism_input_mismatch(net, block).max()))
                 X0 = run.X0 if one else run.X0[ctx.order[c.rows], : c.n]
                 mismatch = max(mismatch, float(transient_mismatch(net, block, X0).max()))
                 margin = min(margin, float(ism_margin(net, block).min()))
         if not run.ism:
-            return cls(floor, 0.0, run.kappa, None, None, amp, stiff)
-        return cls(floor, band, run.kappa, mismatch, margin, amp, stiff)
+            return cls(floor, 0.0, run.kappa, 0.0, None, None, amp, stiff)
+        return cls(floor, band, run.kappa, inb, mismatch, margin, amp, stiff)
 
     def warn_before(self, run: _Run, region: float) -> None:
         """Say before the run what the checks already know: a stiff step, a start outside
@@ -566,7 +571,7 @@ def _advance_blocks(
             aggregates={name: rec.agg[:, j].copy() for j, name in enumerate(AGGREGATES)},
         )
         if run.ism:  # the band the sampled loop holds so far (metrics "sigma_band" at the end)
-            held = checks.band + run.h * math.sqrt(st.acc[6])
+            held = checks.band + checks.input_band + run.h * math.sqrt(st.acc[6])
             chunk.aggregates["sigma_band"] = np.full(n_rec, held)
         _check_clf(out, chunk, k, n_rec, checks)
         for cb in callbacks:
@@ -705,8 +710,9 @@ def _sigma_summary(st: State, run: _Run, checks: _Checks, *, finite: bool) -> di
     return {
         "max_abs_sigma": top,
         "max_abs_sigma_after_first_step": after,
-        "sigma_band": checks.band + run.h * mismatch if run.ism else 0.0,
+        "sigma_band": checks.band + checks.input_band + run.h * mismatch if run.ism else 0.0,
         "sigma_band_nominal": checks.band,
+        "sigma_band_input": checks.input_band if run.ism else None,
         "sliding_mismatch": mismatch if run.ism else None,
     }
 
@@ -732,8 +738,9 @@ def _status(run: _Run, checks: _Checks, out: _Outcome, sig: dict) -> tuple[str, 
     if run.ism and not top <= band * (1 + 1e-9):
         msg = (
             f"{where}: max |sigma| = {top:.5g} exceeds the band the sampled loop holds, "
-            f"{band:.5g} = h |C B| (Theta + Gamma) {checks.band:.5g} + h max |delta| "
-            f"{band - checks.band:.3g}; the sliding mode was lost"
+            f"{band:.5g} = h |C B^| (Theta + Gamma) {checks.band:.5g} + h (Theta + Gamma) "
+            f"|C (B - B^)| {checks.input_band:.3g} + h max |delta| "
+            f"{band - checks.band - checks.input_band:.3g}; the sliding mode was lost"
         )
         delta, margin = sig["sliding_mismatch"], checks.margin
         if margin is not None and delta > margin:
