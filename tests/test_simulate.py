@@ -372,9 +372,13 @@ def test_paper_networks_with_ism(design, net, box):
     assert not m["diverged"]
     assert m["clf_bound_ok"], (m["clf_max_ratio"], m["clf_floor"])
     band = m["sigma_band"]
-    # dt |C B| (Theta + Gamma), plus dt max |delta| (the sliding mismatch along the run)
+    # dt |C B^| (Theta + Gamma), plus dt (Theta + Gamma) |C (B - B^)| (the data-based B^'s
+    # error), plus dt max |delta| (the sliding mismatch along the run)
     assert m["sigma_band_nominal"] == pytest.approx(1e-4 * (20.1 + 20.0), rel=1e-3)
-    assert band == pytest.approx(m["sigma_band_nominal"] + 1e-4 * m["sliding_mismatch"])
+    assert 0 <= m["sigma_band_input"] < 1e-5 * m["sigma_band_nominal"]
+    assert band == pytest.approx(
+        m["sigma_band_nominal"] + m["sigma_band_input"] + 1e-4 * m["sliding_mismatch"]
+    )
     assert m["status"] == "ok", m["message"]
     # Lemma 3 needs sigma' = C B (u_ISM + gamma): the data-based closed loop F Z(x) of eq.
     # transient_new must equal the true one to within the margin eta where x1**2 = 2.5e11;
