@@ -372,9 +372,13 @@ def test_paper_networks_with_ism(design, net, box):
     assert not m["diverged"]
     assert m["clf_bound_ok"], (m["clf_max_ratio"], m["clf_floor"])
     band = m["sigma_band"]
-    # dt |C B| (Theta + Gamma), plus dt max |delta| (the sliding mismatch along the run)
+    # dt |C B^| (Theta + Gamma), plus dt (Theta + Gamma) |C (B - B^)| (the data-based B^'s
+    # error), plus dt max |delta| (the sliding mismatch along the run)
     assert m["sigma_band_nominal"] == pytest.approx(1e-4 * (20.1 + 20.0), rel=1e-3)
-    assert band == pytest.approx(m["sigma_band_nominal"] + 1e-4 * m["sliding_mismatch"])
+    assert 0 <= m["sigma_band_input"] < 1e-5 * m["sigma_band_nominal"]
+    assert band == pytest.approx(
+        m["sigma_band_nominal"] + m["sigma_band_input"] + 1e-4 * m["sliding_mismatch"]
+    )
     assert m["status"] == "ok", m["message"]
     # Lemma 3 needs sigma' = C B (u_ISM + gamma): the data-based closed loop F Z(x) of eq.
     # transient_new must equal the true one to within the margin eta where x1**2 = 2.5e11;
@@ -803,3 +807,87 @@ def test_progress_on_a_terminal_draws_one_bar_per_scenario():
     text = out.getvalue()
     assert "sim a" in text and "sim b" in text and "s simulated" in text
     assert "band_exceeded" in text and "2/2 s" in text
+
+
+# ------------------------------------------------------------------ strict JSON (issue 14 item 8)
+def _refuse_constant(name: str):
+    raise ValueError(f"non-standard JSON constant {name} in metrics.json")
+
+
+def test_uncertified_run_writes_strict_json(tmp_path):
+    """An uncertified run's metrics.json is strict JSON: no NaN/Infinity, non-finite as null."""
+    import json
+
+    from hydra import compose, initialize_config_dir
+
+    from ddism_lab.pipeline import run
+
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose(
+            "config",
+            overrides=[
+                "experiment=smoke",
+                "data.noise_std=5",  # no subsystem designs: composition bounds are NaN
+                "design.max_rounds=1",
+                "parallel.n_jobs=1",
+                "parallel.progress=false",
+            ],
+        )
+    res = run(cfg, tmp_path)
+    assert not res.metrics["certified"]
+    design = res.metrics["classes"][0]["design"]
+    assert not math.isfinite(design["max_abs_K"])  # what a lax writer puts as NaN
+    text = (tmp_path / "metrics.json").read_text()
+    m = json.loads(text, parse_constant=_refuse_constant)  # raises on NaN, Infinity, -Infinity
+    assert m["certified"] is False and m["classes"][0]["design"]["max_abs_K"] is None
+    assert m["classes"][0]["rounds"][0]["composition"]["alpha1"] is None
+    assert m["N"] == res.metrics["N"] and m["first_failure"] == res.metrics["first_failure"]
+
+
+# ------------------------------------------------------------------ the band without perturbation
+def test_unperturbed_band_includes_the_ism_inputs_mismatch():
+    """Gamma_i = 0: the unit-vector law chatters exactly at the true loop's edge h |C B| Theta.
+
+    A user's plant (random_plant(1098) of the generality benchmark) written as config strings.
+    The data-based B^ is off by about 4e-8 relative, so max |sigma| sits 4e-8 above the
+    nominal h |C B^| Theta (far beyond the 1e-16 rounding of sigma = C x + zeta at |C x| < 1);
+    the band adds h (Theta + Gamma) |C (B - B^)| and the scenario is ok.
+    """
+    from ddism_lab.config import compose
+    from ddism_lab.pipeline import run
+
+    cfg = compose(
+        [
+            "experiment=smoke",
+            "topology.n_subsystems=3",
+            "topology.pattern=null",
+            "parallel=sequential",
+            "logger=none",
+            "sim.engine=numpy",
+            "sim.n_jobs=1",
+            "sim.figures=false",
+            "sim.scenarios=[{name: ism, controller: ism, x0_box: 1.0, horizon: 0.02}]",
+            "plant.name=unperturbed",
+            "plant.f=['-0.296*x1 + 0.302*x2 - 0.7092*log(1 + x1**2) - 0.9329*cos(x1)',"
+            "'-1.791*x1 + 1.178*x2 - 0.1356*log(1 + x1**2) - 1.325*cos(x1)']",
+            "plant.B=[[0.014,2.149],[1.822,0.411]]",
+            "plant.gamma=['0','0']",
+            "plant.gamma_bound=0.0",
+            "dictionary=custom",
+            "dictionary.terms=['cos(x1)','cos(x1*x2)','sin(x1*x2)','sin(x1)',"
+            "'log(1 + x1**2)','log(1 + x2**2)']",
+        ]
+    )
+    res = run(cfg)
+    assert res.certificate.certified
+    m = res.metrics["sim"]["scenarios"]["ism"]
+    top, nominal, extra = m["max_abs_sigma_after_first_step"], m["sigma_band_nominal"], m[
+        "sigma_band_input"
+    ]
+    h = 1e-4
+    assert nominal == pytest.approx(h * 1.0, rel=1e-12)  # |C B^| Theta = 1 (C B^ = I)
+    assert top > nominal * (1 + 1e-9)  # beyond the old check's slack: not rounding
+    assert 0 < top - nominal <= extra  # what the ISM input's mismatch accounts for
+    assert extra < 1e-6 * nominal
+    assert m["sigma_band"] == pytest.approx(nominal + extra + h * m["sliding_mismatch"])
+    assert m["status"] == "ok", m["message"]
