@@ -140,6 +140,7 @@ def test_metrics_json_reports_the_guarantees_for_a_user_plant(tmp_path):
             "sim.figures=false",
             "sim.scenarios=[{name: ism, controller: ism, x0_box: 1.0, horizon: 0.3}]",
             "checks.clf_samples=16",
+            "checks.equivalent=true",  # off in experiment=smoke
         ]
     )
     res = run(cfg, out_dir=tmp_path)

@@ -28,3 +28,7 @@ sim:
       controller: ism
       x0_box: 1.0
       horizon: 0.5
+# the equivalent-control check re-simulates the ISM at every step (about 1.7 s here): off in
+# the quick check, on by default elsewhere (checks.equivalent=true turns it on)
+checks:
+  equivalent: false

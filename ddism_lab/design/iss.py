@@ -40,7 +40,6 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-import cvxpy as cp
 import numpy as np
 
 from ddism_lab.design.direct import assemble_batch, solve_assembled
@@ -52,7 +51,6 @@ from ddism_lab.design.iss_data import (
     refine_gains,
     solve_g2,
 )
-from ddism_lab.design.iss_problem import _CACHE, ISSProblem, get_problem
 from ddism_lab.design.iss_region import (
     CAP_RELAX,
     _closed_loop_modes,
@@ -76,8 +74,8 @@ from ddism_lab.design.status import HINTS, Status
 __all__ = [
     "ISSSettings",
     "ISSCertificate",
-    "ISSProblem",
-    "get_problem",
+    "ISSProblem",  # noqa: F822 - lazy (module __getattr__)
+    "get_problem",  # noqa: F822 - lazy (module __getattr__)
     "data_matrices",
     "check_data",
     "solve_g2",
@@ -90,16 +88,29 @@ __all__ = [
     "in_region",
 ]
 
+# the solver statuses (cvxpy's names; the direct interface reports the same strings)
+_OPTIMAL, _INFEASIBLE, _INFEASIBLE_INACCURATE = "optimal", "infeasible", "infeasible_inaccurate"
+#: names of :mod:`ddism_lab.design.iss_problem` importable from here, loaded on first use: the
+#: cvxpy form (and cvxpy's 0.8 s import) is needed only with ``design.interface=cvxpy``
+_LAZY = ("ISSProblem", "get_problem", "_CACHE")
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        from ddism_lab.design import iss_problem
+
+        return getattr(iss_problem, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 # names of the split modules that stay importable from here (not used in this module)
 _REEXPORTS = (
-    _CACHE,
     _closed_loop_modes,
     _resolve,
     _row_rel,
     CAP_RELAX,
     DEFAULT_SIM_DT,
     INTERFACES,
-    ISSProblem,
     ISSSettingsError,
     check_data,
     check_data_batch,
@@ -199,7 +210,15 @@ def solve_iss_batch(
         M2s = M2 / nscale[:, None, :]
         G2, _ = solve_g2(Delta, E, n)
     T_eff = z + M2s.shape[2] if settings.formulation == "eliminated" else T
-    prob = get_problem(settings, n, z, T_eff) if settings.interface == "cvxpy" else None
+    prob = None
+    solver_errors: tuple[type[BaseException], ...] = (ValueError, ArithmeticError, RuntimeError)
+    if settings.interface == "cvxpy":
+        import cvxpy as cp
+
+        from ddism_lab.design.iss_problem import get_problem
+
+        prob = get_problem(settings, n, z, T_eff)
+        solver_errors += (cp.error.SolverError,)
     gain = settings.gain_weight > 0 and settings.interface == "direct"
 
     def gain_blocks(Dp):  # U Y = U Dp Phi + U N Gamma (with Gamma's column scaling)
@@ -254,17 +273,17 @@ def solve_iss_batch(
                 status, sol = prob.solve(
                     kappa=kappa[r], mu=mu[r], max_iter=settings.max_iter, M1=M1[r], M2=M2s[r]
                 )
-        except (cp.error.SolverError, ValueError, ArithmeticError, RuntimeError) as exc:
+        except solver_errors as exc:
             out.messages[r] = f"solver error: {exc}; {HINTS[Status.SDP_FAILED]}"
             out.t_sdp[r] = time.perf_counter() - ts + t_setup
             continue
         out.t_sdp[r] = time.perf_counter() - ts + t_setup
         out.solver_status[r] = str(status)
-        if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+        if status in (_INFEASIBLE, _INFEASIBLE_INACCURATE):
             out.status[r] = int(Status.SDP_INFEASIBLE)
             out.messages[r] = f"solver status {status}; {HINTS[Status.SDP_INFEASIBLE]}"
             continue
-        if status != cp.OPTIMAL or sol["Phi"] is None:
+        if status != _OPTIMAL or sol["Phi"] is None:
             out.messages[r] = f"solver status {status}; {HINTS[Status.SDP_FAILED]}"
             continue
         out.Phi[r] = 0.5 * (sol["Phi"] + sol["Phi"].T)
