@@ -584,6 +584,33 @@ def _exit_on_signal_with(code: int) -> None:
 def main(argv: Sequence[str] | None = None) -> None:
     """``ddism-lab``: compose the config with Hydra and run one experiment (or a sweep with -m).
 
+    With ``argv=None`` (the console script, ``python -m ddism_lab``) the process ends with
+    ``os._exit`` once every job has ended, been marked and its workers stopped: the
+    interpreter's teardown (seconds, with numba and the solvers loaded) has nothing left to
+    write, and a signal in it could not change what the run folder says. In-process callers
+    pass ``argv`` and get :class:`SystemExit` as documented in :func:`run_cli`.
+    """
+    if argv is not None:
+        run_cli(argv)
+        return
+    code = 0
+    try:
+        run_cli(None)
+    except SystemExit as exc:
+        if exc.code is None or isinstance(exc.code, int):
+            code = exc.code or 0
+        else:  # a message (as sys.exit would print it)
+            print(exc.code, file=sys.stderr)
+            code = 1
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
+def run_cli(argv: Sequence[str] | None = None) -> None:
+    """``ddism-lab``: compose the config with Hydra and run one experiment (or a sweep with -m).
+
     Parameters
     ----------
     argv : sequence of str, optional
