@@ -116,6 +116,7 @@ class ISMConf:
     region: float = 0.0
     region_safety: float = 5.0
     theta_rule: str = "paper"
+    prescreen: bool = True
 
 
 @dataclass(frozen=True)

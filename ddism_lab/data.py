@@ -508,16 +508,24 @@ def collect_trajectories(
         nXbar = np.empty((SK, n, K))
         nD = np.empty((SK, n, L))
         nDbar = np.empty((SK, n, L))
+    # each subsystem draws w_i over its own senders only (the columns of D_i up to its last
+    # nonzero one), not over the shard's zero-padded width: the draws after W (bar W, noise)
+    # then do not depend on which subsystems share the shard (same numbers whatever shard size)
+    width = np.zeros(S, np.int64)
+    if p:
+        used = np.abs(D).max(axis=1) > 0  # (S, p)
+        width = np.where(used.any(axis=1), p - np.argmax(used[:, ::-1], axis=1), 0)
     for r, i in enumerate(index):
         rng = subsystem_rng(seed, int(i), round_)
+        pr = int(width[r])
         for j in range(k_exp):  # one experiment: the paper's draws in the paper's order
             q = r * k_exp + j
             x0[q] = rng.uniform(-settings.x0_amplitude, settings.x0_amplitude, size=n)
             U[q] = _excitation(rng, m, K, settings)
-            if settings.internal_input == "random" and p:
+            if settings.internal_input == "random" and pr:
                 a = settings.internal_amplitude
-                W[q] = rng.uniform(-a, a, size=(p, K))
-                Wbar[q] = rng.uniform(-a, a, size=(p, K))
+                W[q, :pr] = rng.uniform(-a, a, size=(pr, K))
+                Wbar[q, :pr] = rng.uniform(-a, a, size=(pr, K))
             if noise:  # drawn last, so noise-free data are the same with or without this option
                 nX[q], nXbar[q] = rng.standard_normal((2, n, K))
                 nD[q], nDbar[q] = rng.standard_normal((2, n, L))

@@ -135,9 +135,23 @@ def test_screen_predicts_the_mismatch_and_flags_what_it_cannot_hold():
     # region_safety times it, and is below eta wherever the screen passed
     grid = region_samples(2, 5e5)
     true = np.stack([_mismatch(block, np.broadcast_to(x, (S, 2))) for x in grid]).max(axis=0)
-    has = np.isfinite(sc["mismatch_pred"])
+    designed = np.isfinite(block.K).all(axis=(1, 2))
+    has = np.isfinite(sc["mismatch_pred"]) & designed
     assert np.all(true[has] <= 5 * sc["mismatch_pred"][has])
     assert np.all(true[block.verified] < sc["ism_margin"][block.verified])
+    # the screen predicted from the data alone (ism.prescreen, before the SDP) rejects the
+    # same subsystems as the screen with the returned numbers, and solves no SDP for them
+    pre = np.array(["already from the data" in m for m in block.messages])
+    assert pre.any() and not designed[pre].any() and not np.isnan(block.P[~pre & flagged]).any()
+    late = ISMSettings(region=5e5, prescreen=False)
+    full = design_dataset(ds, DICT, np.ones(S), np.ones(S), DesignSettings(ism=late))
+    late_flagged = full.status == int(Status.PRECISION_LIMITED)
+    assert np.all(flagged[late_flagged]) and not full.verified[flagged].any()
+    keep = block.verified
+    assert np.array_equal(full.verified, keep)
+    assert np.array_equal(full.K[keep], block.K[keep]) and np.array_equal(
+        full.P[keep], block.P[keep]
+    )
     # without extended precision the same screen rejects most subsystems
     f64 = design_dataset(_data("float64", S=S, seed=1), DICT, np.ones(S), np.ones(S), settings)
     assert (f64.status == int(Status.PRECISION_LIMITED)).sum() > 2 * flagged.sum()

@@ -54,6 +54,14 @@ def test_identical_whatever_n_jobs_shard_size_backend():
         assert c.kappa == cert.kappa
 
 
+def test_identical_whatever_shard_size_with_uneven_degrees():
+    """Subsystems of different in-degree share a shard (D_i zero-padded to the widest)."""
+    ref, _ = _design(N=150, topology="erdos_renyi", backend="sequential", n_jobs=1)
+    blk, _ = _design(N=150, topology="erdos_renyi", backend="sequential", shard_size=37)
+    _same(ref, blk)
+    np.testing.assert_array_equal(ref.B_hat, blk.B_hat)
+
+
 def test_identical_on_a_local_dask_cluster():
     pytest.importorskip("distributed")
     ref, _ = _design(N=120, backend="sequential", n_jobs=1)

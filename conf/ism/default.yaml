@@ -7,3 +7,4 @@ b_estimator: lemma         # lemma (eq. lemma_B, the paper) | joint (both trajec
 region: 0.0                # ISM operating box |x_ij| <= region: precision screen of the data (0 = off)
 region_safety: 5.0         # accept when the predicted sliding mismatch <= eta_i / region_safety
 theta_rule: paper          # paper (eq. Theta) | robust: Theta_i also covers the predicted mismatch over ism.region (noisy data)
+prescreen: true            # with region > 0: predict the screen from the data before the SDP (false: solve every SDP first)

@@ -33,6 +33,7 @@ __all__ = [
     "design_ism",
     "C_RULES",
     "sliding_mismatch_bound",
+    "rounding_mismatch_bound",
     "ism_margin_batch",
     "region_samples",
     "noise_level",
@@ -90,6 +91,12 @@ class ISMSettings:
         region_safety delta_i`` gives ``sigma' sigma <= -(Theta lambda_min - Gamma ||CB|| -
         region_safety delta_i) |sigma| < 0``, so the sliding mode is reached and kept over the box
         (the band grows with ``Theta_i``).
+    prescreen : bool
+        With ``region > 0`` and ``theta_rule=paper``: evaluate the screen's rounding term with
+        the data-only part of ``G_i`` (:func:`rounding_mismatch_bound`) before the SDP and send
+        the subsystems it rejects straight back to Algorithm 1 (no SDP on data that cannot pass).
+        The subsystems it keeps go through the full screen with the returned numbers, so the
+        guarantee is the same either way; ``false`` solves every SDP first (the older path).
     """
 
     c_rule: str = "auto"
@@ -100,6 +107,7 @@ class ISMSettings:
     region: float = 0.0
     region_safety: float = 5.0
     theta_rule: str = "paper"
+    prescreen: bool = True
 
     def __post_init__(self) -> None:
         if self.theta_rule not in ("paper", "robust"):
@@ -214,6 +222,18 @@ class ISMBatch:
     res_B: np.ndarray
     check_B: bool = True
 
+    def take(self, rows: np.ndarray) -> ISMBatch:
+        """The designs of ``rows`` (an index or boolean mask over the stack)."""
+        rows = np.flatnonzero(rows) if np.asarray(rows).dtype == bool else np.asarray(rows)
+        arrays = ("status", "B_hat", "C", "CB", "Theta", "theta_bound", "CB_min_eig")
+        return ISMBatch(
+            **{k: getattr(self, k)[rows] for k in arrays},
+            messages=[self.messages[int(r)] for r in rows],
+            res_Q=self.res_Q[rows],
+            res_B=self.res_B[rows],
+            check_B=self.check_B,
+        )
+
 
 def joint_B(
     Delta: np.ndarray, Deltabar: np.ndarray, E: np.ndarray, Ebar: np.ndarray, U: np.ndarray
@@ -250,6 +270,21 @@ def design_ism_batch(
     m = U.shape[1]
     status = np.full(S, int(Status.CERTIFIED), np.int8)
     msgs = [""] * S
+    if S == 0:
+        e = np.zeros(0)
+        return ISMBatch(
+            status,
+            msgs,
+            np.zeros((0, n, m)),
+            np.zeros((0, m, n)),
+            np.zeros((0, m, m)),
+            e,
+            e.copy(),
+            e.copy(),
+            e.copy(),
+            e.copy(),
+            check_B=settings.b_estimator == "lemma",
+        )
     with np.errstate(all="ignore"):
         try:
             B_hat, res_Q = estimate_B(Delta, Deltabar, E, Ebar, U)
@@ -362,6 +397,32 @@ def ism_margin_batch(CB: np.ndarray, Theta: np.ndarray, gamma_bound: np.ndarray)
     return Theta * lam - gamma_bound * np.linalg.norm(CB, 2, axis=(1, 2))
 
 
+def _region_features(dictionary, n: int, region: float) -> np.ndarray:
+    """``Z(x)`` on :func:`region_samples` of the box, transposed: shape (z, P)."""
+    with np.errstate(all="ignore"):
+        return np.ascontiguousarray(
+            np.asarray(dictionary.transform(region_samples(n, region)), float).T
+        )
+
+
+def _rounding_term(
+    ZsT: np.ndarray, E: np.ndarray, G: np.ndarray, C: np.ndarray, noise: np.ndarray | None
+) -> np.ndarray:
+    """``eps sqrt(sum_k ((|C_i| err)_k (G Z(x))_k)^2)`` per output row and sample: (S, m, P).
+
+    ``err`` is the per-entry error of ``E``: ``eps |E|`` (the data's rounding), at least
+    ``noise`` where given. Batched matrix products (not ``einsum``): ``G Z`` is (S, T, P).
+    """
+    eps = float(np.finfo(E.dtype).eps)
+    err = eps * np.abs(np.asarray(E, float))
+    if noise is not None:
+        err = np.maximum(err, np.asarray(noise, float)[:, None, None])
+    CE = np.abs(C) @ err  # (S, m, T)
+    GZ = np.asarray(G, float) @ ZsT  # (S, T, P)
+    np.square(GZ, out=GZ)
+    return np.sqrt(np.square(CE) @ GZ)
+
+
 def sliding_mismatch_bound(
     dictionary,
     Delta: np.ndarray,
@@ -405,22 +466,40 @@ def sliding_mismatch_bound(
     S, n, T = E.shape
     if S == 0:
         return np.zeros(0)
-    Xs = region_samples(n, region)
+    ZsT = _region_features(dictionary, n, region)  # (z, P)
     with np.errstate(all="ignore"):
-        Zs = np.asarray(dictionary.transform(Xs), float)  # (P, z)
-        eps = float(np.finfo(E.dtype).eps)
-        G64 = np.asarray(G, float)
-        GZ = np.einsum("stz,pz->spt", G64, Zs)  # (S, P, T)
-        err = eps * np.abs(np.asarray(E, float))
-        if noise is not None:
-            err = np.maximum(err, np.asarray(noise, float)[:, None, None])
-        CE = np.einsum("smn,snt->smt", np.abs(C), err)  # (S, m, T)
-        t1 = np.sqrt(np.einsum("smt,spt->smp", CE**2, GZ**2))  # (S, m, P)
+        t1 = _rounding_term(ZsT, E, G, C, noise)  # (S, m, P)
         z = Delta.shape[1]
         R = np.asarray(np.eye(z) - Delta @ G, float)  # (S, z, z), in the data's precision
-        CA = np.einsum("smn,snz->smz", C, F - B_hat @ K)
-        t2 = np.abs(np.einsum("smz,szk,pk->smp", CA, R, Zs))
-        pred = np.linalg.norm(t1 + t2, axis=1).max(axis=1)
+        CA = C @ (F - B_hat @ K)  # (S, m, z)
+        t1 += np.abs((CA @ R) @ ZsT)
+        pred = np.sqrt(np.square(t1).sum(axis=1)).max(axis=1)
+    return np.where(np.isfinite(pred), pred, np.inf)
+
+
+def rounding_mismatch_bound(
+    dictionary,
+    E: np.ndarray,
+    G: np.ndarray,
+    C: np.ndarray,
+    region: float,
+    noise: np.ndarray | None = None,
+) -> np.ndarray:
+    """The rounding term of :func:`sliding_mismatch_bound` alone, for any ``G``: (S,).
+
+    ``max_x |eps sqrt(sum_k ((|C_i| |E|)_k (G Z(x))_k)^2)|`` over :func:`region_samples`. Before
+    the SDP the designer knows ``G_2`` (eqs. ``thm1``, ``thm2``: data only) and the
+    minimum-norm part ``Delta^+ [I; 0]`` of ``G_1``; with that ``G`` this is the data's own
+    prediction of the precision screen (Algorithm 1 then collects again at once instead of
+    solving the SDP of data that cannot pass; see :func:`~ddism_lab.design.algorithm.design_dataset`).
+    """
+    S, n, T = E.shape
+    if S == 0:
+        return np.zeros(0)
+    ZsT = _region_features(dictionary, n, region)
+    with np.errstate(all="ignore"):
+        t1 = _rounding_term(ZsT, E, G, C, noise)
+        pred = np.sqrt(np.square(t1).sum(axis=1)).max(axis=1)
     return np.where(np.isfinite(pred), pred, np.inf)
 
 
