@@ -134,6 +134,9 @@ class ParallelSettings:
     address: str | None = None
     progress: bool = True
     dashboard: bool = False  # Dask's dashboard of the local cluster (parallel=dask), off unless asked
+    # a worker collects and designs Algorithm 1's next round of its own failed subsystems at
+    # once (the same plan and numbers as the driver; see design.algorithm.collect_ahead)
+    collect_ahead: bool = True
 
 
 ParallelConf = _schema_of(

@@ -26,7 +26,13 @@ import numpy as np
 
 from ddism_lab.config import RunSettings
 from ddism_lab.data import collect_trajectories
-from ddism_lab.design.algorithm import DesignBlock, design_dataset, run_algorithm1
+from ddism_lab.design.algorithm import (
+    CollectionPlan,
+    DesignBlock,
+    collect_ahead,
+    design_dataset,
+    run_algorithm1,
+)
 from ddism_lab.design.compose import NetworkCertificate, NetworkCLF, check_small_gain
 from ddism_lab.design.status import Status
 from ddism_lab.dictionary import Dictionary
@@ -156,7 +162,26 @@ def design_shard_task(task: dict) -> DesignBlock:
         t_data=t_data,
     )
     block.scalars["held_bytes"] = np.full(len(block), (ds.nbytes() + block.nbytes()) / len(block))
+    del ds
+    if task.get("ahead"):  # the next round of this shard's failed subsystems, at once
+
+        def design_next(rows: np.ndarray, T: int, k: int, a: float) -> DesignBlock:
+            sub = {key: task[key][rows] for key in ("index", "D", "D_norm", "kappa", "mu")}
+            data_s = round_data(task["base_data"], T, k, a)
+            return design_shard_task(
+                {**task, **sub, "round": task["round"] + 1, "data": data_s, "k": k, "a": a}
+            )
+
+        collect_ahead(block, task["k"], task["a"], task["design"], design_next)
     return block
+
+
+def round_data(base, T: int, k: int = 1, a: float = 1.0):
+    """The data settings of an Algorithm-1 collection: ``T`` samples, plan ``(k, a)``."""
+    data_s = dataclasses.replace(base, T=int(T))
+    if not (k == 1 and a == 1.0):  # Algorithm 1's re-collection plan (experiments, excitation)
+        data_s = CollectionPlan(int(k), float(a)).apply(data_s)
+    return data_s
 
 
 # ---------------------------------------------------------------- driver side
@@ -197,10 +222,11 @@ def design_network(
     dict_d = network.dictionary.to_spec()
     lost: list[dict] = []
 
+    ahead = settings.parallel.collect_ahead and settings.data.source != "recorded"
+
     def collect_and_design(idx: np.ndarray, rnd: int, T: int, plan=None) -> DesignBlock:
-        data_s = dataclasses.replace(settings.data, T=T)
-        if plan is not None:  # Algorithm 1's re-collection plan (experiments, excitation)
-            data_s = plan.apply(data_s)
+        k, a = (1, 1.0) if plan is None else (plan.experiments, plan.excitation_scale)
+        data_s = round_data(settings.data, T, k, a)
         shards = plan_shards(idx, settings.parallel.n_jobs, settings.parallel.shard_size)
         tasks = []
         for sh in shards:
@@ -218,6 +244,10 @@ def design_network(
                     "round": rnd,
                     "data": data_s,
                     "design": settings.design,
+                    "ahead": ahead,
+                    "base_data": settings.data,
+                    "k": k,
+                    "a": a,
                 }
             )
         results, failures = execute(

@@ -62,6 +62,40 @@ def test_identical_whatever_shard_size_with_uneven_degrees():
     np.testing.assert_array_equal(ref.B_hat, blk.B_hat)
 
 
+def test_collect_ahead_gives_the_rounds_and_numbers_of_the_driver(monkeypatch):
+    """Workers that design the next round of their precision-limited subsystems at once."""
+    import ddism_lab.network_design as nd
+
+    sent: list[int] = []
+    real = nd.execute
+
+    def counting(func, tasks, settings, desc=""):
+        sent.append(sum(len(t["index"]) for t in tasks))
+        return real(func, tasks, settings, desc=desc)
+
+    monkeypatch.setattr(nd, "execute", counting)
+
+    def run(ahead, **par):
+        s = _settings("topology.n_subsystems=300", f"parallel.collect_ahead={ahead}")
+        s = dataclasses.replace(s, parallel=dataclasses.replace(s.parallel, **par))
+        net = build_network(s.plant, s.dictionary, s.topology)
+        return design_network(net, s)
+
+    ref, cert, reports, _ = run("false", backend="sequential", n_jobs=1)
+    assert len(reports) >= 2 and reports[0].failures.get("precision_limited", 0) > 0
+    assert sum(sent) == sum(r.n_attempted for r in reports)  # the driver sent every round
+    for par in ({"backend": "sequential", "n_jobs": 1}, {"backend": "loky", "shard_size": 64}):
+        sent.clear()
+        blk, c, rep, _ = run("true", **par)
+        assert sent[0] == 300 and sum(sent) < sum(r.n_attempted for r in reports)
+        _same(ref, blk)
+        assert c.certified == cert.certified and c.kappa == cert.kappa
+        assert [r.n_attempted for r in rep] == [r.n_attempted for r in reports]
+        assert [r.failures for r in rep] == [r.failures for r in reports]
+        assert [r.plan for r in rep] == [r.plan for r in reports]
+        np.testing.assert_array_equal(blk.scalars["mismatch_pred"], ref.scalars["mismatch_pred"])
+
+
 def test_identical_on_a_local_dask_cluster():
     pytest.importorskip("distributed")
     ref, _ = _design(N=120, backend="sequential", n_jobs=1)

@@ -31,7 +31,6 @@ from ddism_lab.design.iss import (
     data_matrices,
     in_region,
     refine_gains,
-    solve_g2,
     solve_iss_batch,
 )
 from ddism_lab.design.status import HINTS, Status
@@ -464,12 +463,31 @@ def _design_dataset(
     return block
 
 
+def _data_gains(Delta: np.ndarray, E: np.ndarray, n: int) -> np.ndarray:
+    """``G = [Delta^+ [I; 0], G_2]`` from one SVD of ``Delta`` (data only; for the prescreen).
+
+    ``G_2 = Delta^+ [0; I] + N Gamma`` with ``N`` the null space of ``Delta`` and the
+    minimum-norm ``Gamma = -(E N)^+ E Delta^+ [0; I]`` (eqs. ``thm1``, ``thm2``: ``Delta G_2 =
+    [0; I]``, ``E G_2 = 0`` in least squares), the solution :func:`solve_g2` computes.
+    """
+    S, z, T = Delta.shape
+    Uz, sv, Vt = np.linalg.svd(Delta)  # Delta has full row rank (check_data_batch)
+    Dp = np.swapaxes(Vt[:, :z], 1, 2) @ np.swapaxes(Uz / sv[:, None, :], 1, 2)  # (S, T, z)
+    N = np.swapaxes(Vt[:, z:], 1, 2)  # (S, T, T - z)
+    G = Dp.copy()
+    if T > z:
+        Gam = -np.linalg.pinv(E @ N, rcond=1e-12) @ (E @ Dp[:, :, n:])
+        G[:, :, n:] += N @ Gam
+    return G
+
+
 def _prescreen(block, dictionary, Delta, E_x, gamma_bound, good, ism_g, ism_s):
     """The precision screen predicted from the data alone, before the SDP.
 
     ``G_2`` (eqs. ``thm1``, ``thm2``) and the minimum-norm part ``Delta^+ [I; 0]`` of ``G_1``
-    need no SDP; with them the rounding term of the screen
-    (:func:`~ddism_lab.design.ism.rounding_mismatch_bound`) is evaluated against the same limit
+    need no SDP (:func:`_data_gains`); with them the rounding term of the screen
+    (:func:`~ddism_lab.design.ism.rounding_mismatch_bound`, on the faces of the box: a lower
+    estimate of its maximum over the grid) is evaluated against the same limit
     ``eta_i / ism.region_safety`` as after the SDP. Rows it rejects are marked
     ``precision_limited`` (Algorithm 1 collects them again, longer); the rest go on to the SDP
     and the full screen with the returned numbers. On the paper's tree (1024 subsystems, T=10)
@@ -480,16 +498,14 @@ def _prescreen(block, dictionary, Delta, E_x, gamma_bound, good, ism_g, ism_s):
     sc = block.scalars
     n = E_x.shape[1]
     m = ism_g.C.shape[1]
-    D64, E64 = Delta[good], np.asarray(E_x[good], float)
     with np.errstate(all="ignore"):
         try:
-            G1 = np.linalg.pinv(D64, rcond=1e-15)[:, :, :n]
-            G2, _ = solve_g2(D64, E64, n)
+            G = _data_gains(Delta[good], np.asarray(E_x[good], float), n)
         except np.linalg.LinAlgError:
             return good, ism_g
     noise = noise_level(sc["res_data"][good], E_x[good], dictionary.n_features, m)
     pre = rounding_mismatch_bound(
-        dictionary, E_x[good], np.concatenate([G1, G2], axis=2), ism_g.C, ism_s.region, noise
+        dictionary, E_x[good], G, ism_g.C, ism_s.region, noise, boundary=True
     )
     with np.errstate(all="ignore"):
         eta = ism_margin_batch(ism_g.CB, ism_g.Theta, gamma_bound[good])
@@ -684,16 +700,31 @@ def run_algorithm1(
     k_next = np.full(n_subsystems, k0, np.int64)
     a_next = np.ones(n_subsystems)
     cert = None
+    # designs of round r made ahead by the workers (collect_ahead): (r, key, block)
+    pending: list[tuple[int, tuple, DesignBlock]] = []
     for rnd in range(max(1, settings.max_rounds)):
         t0 = time.perf_counter()
         # one call per distinct (T, plan) (a round may mix new excitations and longer horizons)
         keys = sorted({(int(T_next[i]), int(k_next[i]), float(a_next[i])) for i in todo})
+        ahead, pending = [p for p in pending if p[0] == rnd], []
         for T, k, a in keys:
             sel = todo[(T_next[todo] == T) & (k_next[todo] == k) & (a_next[todo] == a)]
+            for _, key, done in ahead:  # the same plan, designed already: take it
+                if key != (T, k, a) or block is None:
+                    continue
+                hit = np.isin(done.index, sel)
+                if hit.any():
+                    block.update(done.index[hit], done.take(np.flatnonzero(hit)))
+                    sel = sel[~np.isin(sel, done.index[hit])]
+                pending += [(rnd + 1, key2, b2) for key2, b2 in done.ahead]
+            if sel.size == 0:
+                continue
             if k == 1 and a == 1.0:
                 new = collect_and_design(sel, rnd, int(T))
             else:
                 new = collect_and_design(sel, rnd, int(T), CollectionPlan(k, a))
+            pending += [(rnd + 1, key2, b2) for key2, b2 in new.ahead]
+            new.ahead = []
             if block is None:
                 block = new
             else:

@@ -397,12 +397,16 @@ def ism_margin_batch(CB: np.ndarray, Theta: np.ndarray, gamma_bound: np.ndarray)
     return Theta * lam - gamma_bound * np.linalg.norm(CB, 2, axis=(1, 2))
 
 
-def _region_features(dictionary, n: int, region: float) -> np.ndarray:
-    """``Z(x)`` on :func:`region_samples` of the box, transposed: shape (z, P)."""
+def _region_features(dictionary, n: int, region: float, boundary: bool = False) -> np.ndarray:
+    """``Z(x)`` on :func:`region_samples` of the box, transposed: shape (z, P).
+
+    ``boundary``: only the samples on the box's faces (some ``|x_j| = region``).
+    """
+    X = region_samples(n, region)
+    if boundary:
+        X = X[np.any(np.abs(X) >= region, axis=1)]
     with np.errstate(all="ignore"):
-        return np.ascontiguousarray(
-            np.asarray(dictionary.transform(region_samples(n, region)), float).T
-        )
+        return np.ascontiguousarray(np.asarray(dictionary.transform(X), float).T)
 
 
 def _rounding_term(
@@ -484,10 +488,14 @@ def rounding_mismatch_bound(
     C: np.ndarray,
     region: float,
     noise: np.ndarray | None = None,
+    *,
+    boundary: bool = False,
 ) -> np.ndarray:
     """The rounding term of :func:`sliding_mismatch_bound` alone, for any ``G``: (S,).
 
-    ``max_x |eps sqrt(sum_k ((|C_i| |E|)_k (G Z(x))_k)^2)|`` over :func:`region_samples`. Before
+    ``max_x |eps sqrt(sum_k ((|C_i| |E|)_k (G Z(x))_k)^2)|`` over :func:`region_samples` (with
+    ``boundary``, over those on the box's faces only: a lower estimate of the same maximum,
+    equal to it on the paper's tree, where ``Z`` grows outwards). Before
     the SDP the designer knows ``G_2`` (eqs. ``thm1``, ``thm2``: data only) and the
     minimum-norm part ``Delta^+ [I; 0]`` of ``G_1``; with that ``G`` this is the data's own
     prediction of the precision screen (Algorithm 1 then collects again at once instead of
@@ -496,7 +504,7 @@ def rounding_mismatch_bound(
     S, n, T = E.shape
     if S == 0:
         return np.zeros(0)
-    ZsT = _region_features(dictionary, n, region)
+    ZsT = _region_features(dictionary, n, region, boundary)
     with np.errstate(all="ignore"):
         t1 = _rounding_term(ZsT, E, G, C, noise)
         pred = np.sqrt(np.square(t1).sum(axis=1)).max(axis=1)
