@@ -532,8 +532,16 @@ def collect_trajectories(
     Dk = np.repeat(D, k_exp, axis=0)
     DW = np.einsum("snp,spt->snt", Dk, W)
     DWbar = np.einsum("snp,spt->snt", Dk, Wbar)
-    Xfull = _simulate(plant, x0, U, DW, settings)
-    Xbarfull = _simulate(plant, x0, np.zeros_like(U), DWbar, settings)
+    # both trajectories in one batch (the integration is row by row: the same numbers as two
+    # calls, at half the per-step overhead)
+    both = _simulate(
+        plant,
+        np.concatenate([x0, x0]),
+        np.concatenate([U, np.zeros_like(U)]),
+        np.concatenate([DW, DWbar]),
+        settings,
+    )
+    Xfull, Xbarfull = both[:SK], both[SK:]
     win = slice(lead, lead + L)
     if settings.derivative == "exact":
         # exact samples of f at the (float64) sampled states; in extended precision when asked,
