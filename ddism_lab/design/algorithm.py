@@ -22,7 +22,7 @@ from ddism_lab.design.ism import (
     design_ism_batch,
     ism_margin_batch,
     noise_level,
-    rounding_mismatch_bound,
+    precision_prescreen,
     sliding_mismatch_bound,
 )
 from ddism_lab.design.iss import (
@@ -463,54 +463,16 @@ def _design_dataset(
     return block
 
 
-def _data_gains(Delta: np.ndarray, E: np.ndarray, n: int) -> np.ndarray:
-    """``G = [Delta^+ [I; 0], G_2]`` from one SVD of ``Delta`` (data only; for the prescreen).
-
-    ``G_2 = Delta^+ [0; I] + N Gamma`` with ``N`` the null space of ``Delta`` and the
-    minimum-norm ``Gamma = -(E N)^+ E Delta^+ [0; I]`` (eqs. ``thm1``, ``thm2``: ``Delta G_2 =
-    [0; I]``, ``E G_2 = 0`` in least squares), the solution :func:`solve_g2` computes.
-    """
-    S, z, T = Delta.shape
-    Uz, sv, Vt = np.linalg.svd(Delta)  # Delta has full row rank (check_data_batch)
-    Dp = np.swapaxes(Vt[:, :z], 1, 2) @ np.swapaxes(Uz / sv[:, None, :], 1, 2)  # (S, T, z)
-    N = np.swapaxes(Vt[:, z:], 1, 2)  # (S, T, T - z)
-    G = Dp.copy()
-    if T > z:
-        Gam = -np.linalg.pinv(E @ N, rcond=1e-12) @ (E @ Dp[:, :, n:])
-        G[:, :, n:] += N @ Gam
-    return G
-
-
 def _prescreen(block, dictionary, Delta, E_x, gamma_bound, good, ism_g, ism_s):
-    """The precision screen predicted from the data alone, before the SDP.
+    """:func:`~ddism_lab.design.ism.precision_prescreen` on the rows ``good`` of a block.
 
-    ``G_2`` (eqs. ``thm1``, ``thm2``) and the minimum-norm part ``Delta^+ [I; 0]`` of ``G_1``
-    need no SDP (:func:`_data_gains`); with them the rounding term of the screen
-    (:func:`~ddism_lab.design.ism.rounding_mismatch_bound`, on the faces of the box: a lower
-    estimate of its maximum over the grid) is evaluated against the same limit
-    ``eta_i / ism.region_safety`` as after the SDP. Rows it rejects are marked
-    ``precision_limited`` (Algorithm 1 collects them again, longer); the rest go on to the SDP
-    and the full screen with the returned numbers. On the paper's tree (1024 subsystems, T=10)
-    the prediction agrees with the full screen's within 3 %: the same 280 rows are rejected.
-
-    Returns the kept rows of ``good`` and their ISM designs.
+    Rows it rejects are marked ``precision_limited`` (Algorithm 1 collects them again, longer);
+    returns the kept rows of ``good`` and their ISM designs.
     """
     sc = block.scalars
-    n = E_x.shape[1]
-    m = ism_g.C.shape[1]
-    with np.errstate(all="ignore"):
-        try:
-            G = _data_gains(Delta[good], np.asarray(E_x[good], float), n)
-        except np.linalg.LinAlgError:
-            return good, ism_g
-    noise = noise_level(sc["res_data"][good], E_x[good], dictionary.n_features, m)
-    pre = rounding_mismatch_bound(
-        dictionary, E_x[good], G, ism_g.C, ism_s.region, noise, boundary=True
+    pre, eta, limit, drop = precision_prescreen(
+        dictionary, Delta[good], E_x[good], sc["res_data"][good], ism_g, gamma_bound[good], ism_s
     )
-    with np.errstate(all="ignore"):
-        eta = ism_margin_batch(ism_g.CB, ism_g.Theta, gamma_bound[good])
-        limit = eta / ism_s.region_safety
-        drop = (ism_g.status == int(Status.CERTIFIED)) & ~((pre <= limit) & np.isfinite(pre))
     eps = np.finfo(E_x.dtype).eps
     for j in np.flatnonzero(drop):
         r = good[j]
