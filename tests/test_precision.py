@@ -16,7 +16,7 @@ from conftest import compose
 from ddism_lab.config import ConfigError, validate_config
 from ddism_lab.data import HAS_EXTENDED, CollectionSettings, DataError, collect_trajectories
 from ddism_lab.design.algorithm import DesignSettings, design_dataset
-from ddism_lab.design.ism import ISMSettings, ISMSettingsError, region_samples
+from ddism_lab.design.ism import ISMSettings, ISMSettingsError, data_gains, region_samples
 from ddism_lab.design.iss import ISSSettings, data_matrices, refine_gains, solve_iss_batch
 from ddism_lab.design.status import Status
 from ddism_lab.dictionary import Dictionary
@@ -155,6 +155,29 @@ def test_screen_predicts_the_mismatch_and_flags_what_it_cannot_hold():
     # without extended precision the same screen rejects most subsystems
     f64 = design_dataset(_data("float64", S=S, seed=1), DICT, np.ones(S), np.ones(S), settings)
     assert (f64.status == int(Status.PRECISION_LIMITED)).sum() > 2 * flagged.sum()
+
+
+@pytest.mark.parametrize("T", [10, 20])
+def test_data_gains_are_the_data_only_part_of_G(T):
+    """data_gains: Delta G_1 = [I; 0], Delta G_2 = [0; I], E G_2 = 0 (eqs. thm1-thm3), no SDP."""
+    S = 40
+    D = np.tile(0.01 * PATTERN, (S, 1, 1))
+    ds = collect_trajectories(
+        PLANT, CollectionSettings(T=T), np.arange(S), D, np.full(S, 0.01), seed=2
+    )
+    Dx, Ex = data_matrices(DICT, ds.X, ds.Xdot, ds.DW())
+    G = data_gains(Dx, Ex, 2)
+    assert G.shape == (S, T, 9)
+    rel = np.abs(Dx @ G - np.eye(9)).max(axis=(1, 2))
+    assert np.median(rel) < 1e-8
+    g2 = np.abs(Ex @ G[:, :, 2:]).max(axis=(1, 2)) / np.abs(Ex).max(axis=(1, 2))
+    assert np.median(g2 / np.abs(G[:, :, 2:]).max(axis=(1, 2))) < 1e-8
+    # the minimum-norm G_2, as the SDP path's least squares (solve_g2) gives it
+    from ddism_lab.design.iss import solve_g2
+
+    ref, _ = solve_g2(Dx, Ex, 2)
+    close = np.abs(G[:, :, 2:] - ref).max(axis=(1, 2)) / np.abs(ref).max(axis=(1, 2))
+    assert np.median(close) < 1e-6
 
 
 def test_algorithm1_collects_again_until_the_region_is_held():
