@@ -508,13 +508,14 @@ def collect_trajectories(
         nXbar = np.empty((SK, n, K))
         nD = np.empty((SK, n, L))
         nDbar = np.empty((SK, n, L))
-    # each subsystem draws w_i over its own senders only (the columns of D_i up to its last
-    # nonzero one), not over the shard's zero-padded width: the draws after W (bar W, noise)
-    # then do not depend on which subsystems share the shard (same numbers whatever shard size)
+    # each subsystem draws w_i over its own senders only (the n-blocks of D_i up to its last
+    # nonzero one, as recorded.sender_width), not over the shard's zero-padded width: the draws
+    # after W (bar W, noise) then do not depend on which subsystems share the shard
     width = np.zeros(S, np.int64)
     if p:
         used = np.abs(D).max(axis=1) > 0  # (S, p)
-        width = np.where(used.any(axis=1), p - np.argmax(used[:, ::-1], axis=1), 0)
+        last = np.where(used.any(axis=1), p - 1 - np.argmax(used[:, ::-1], axis=1), -1)
+        width = np.minimum(n * ((last + n) // n), p)
     for r, i in enumerate(index):
         rng = subsystem_rng(seed, int(i), round_)
         pr = int(width[r])
