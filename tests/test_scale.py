@@ -87,7 +87,7 @@ def test_collect_ahead_gives_the_rounds_and_numbers_of_the_driver(monkeypatch):
     for par in ({"backend": "sequential", "n_jobs": 1}, {"backend": "loky", "shard_size": 64}):
         sent.clear()
         blk, c, rep, _ = run("true", **par)
-        assert sent[0] == 300 and sum(sent) < sum(r.n_attempted for r in reports)
+        assert sent == [300]  # every later round was designed ahead by the workers
         _same(ref, blk)
         assert c.certified == cert.certified and c.kappa == cert.kappa
         assert [r.n_attempted for r in rep] == [r.n_attempted for r in reports]

@@ -561,7 +561,9 @@ def next_collection(
 
 #: statuses a worker collects again at once (:func:`collect_ahead`): a subsystem that fails
 #: its own checks makes the composition fail, so Algorithm 1 collects it again in any case
-AHEAD_STATUSES = (Status.PRECISION_LIMITED,)
+AHEAD_STATUSES = tuple(
+    s for s in Status if s not in (Status.CERTIFIED, Status.WORKER_LOST, Status.NOT_RUN)
+)
 
 
 def collect_ahead(
@@ -579,8 +581,9 @@ def collect_ahead(
     results go to ``block.ahead`` keyed by the plan; :func:`run_algorithm1` takes them where
     its own plan for that round has the same key (else it collects as usual), so the numbers
     are the ones the driver would have made: same data (seeded by subsystem and round), same
-    design. Only :data:`AHEAD_STATUSES` are taken ahead (the screen's ``precision_limited``,
-    a quarter of the paper's tree in round 0), and only while a next round exists.
+    design. :data:`AHEAD_STATUSES` are the failures of a subsystem's own checks (the screen's
+    ``precision_limited`` is a quarter of the paper's tree in round 0); only while a next round
+    exists.
 
     ``design_next(rows, T, experiments, excitation_scale)`` collects and designs the given
     rows (positions in ``block``) for round ``block.round + 1``; it may itself look ahead.
@@ -590,7 +593,7 @@ def collect_ahead(
     rnd = int(block.round[0])
     if rnd + 1 >= max(1, settings.max_rounds):
         return
-    rows = np.flatnonzero(np.isin(block.status, [int(s) for s in AHEAD_STATUSES]))
+    rows = np.flatnonzero(~block.ok & np.isin(block.status, [int(s) for s in AHEAD_STATUSES]))
     if rows.size == 0:
         return
     sub = block.take(rows)
