@@ -116,6 +116,7 @@ class ISMConf:
     region: float = 0.0
     region_safety: float = 5.0
     theta_rule: str = "paper"
+    prescreen: bool = True
 
 
 @dataclass(frozen=True)
@@ -133,6 +134,9 @@ class ParallelSettings:
     address: str | None = None
     progress: bool = True
     dashboard: bool = False  # Dask's dashboard of the local cluster (parallel=dask), off unless asked
+    # a worker collects and designs Algorithm 1's next round of its own failed subsystems at
+    # once (the same plan and numbers as the driver; see design.algorithm.collect_ahead)
+    collect_ahead: bool = True
 
 
 ParallelConf = _schema_of(

@@ -508,24 +508,41 @@ def collect_trajectories(
         nXbar = np.empty((SK, n, K))
         nD = np.empty((SK, n, L))
         nDbar = np.empty((SK, n, L))
+    # each subsystem draws w_i over its own senders only (the n-blocks of D_i up to its last
+    # nonzero one, as recorded.sender_width), not over the shard's zero-padded width: the draws
+    # after W (bar W, noise) then do not depend on which subsystems share the shard
+    width = np.zeros(S, np.int64)
+    if p:
+        used = np.abs(D).max(axis=1) > 0  # (S, p)
+        last = np.where(used.any(axis=1), p - 1 - np.argmax(used[:, ::-1], axis=1), -1)
+        width = np.minimum(n * ((last + n) // n), p)
     for r, i in enumerate(index):
         rng = subsystem_rng(seed, int(i), round_)
+        pr = int(width[r])
         for j in range(k_exp):  # one experiment: the paper's draws in the paper's order
             q = r * k_exp + j
             x0[q] = rng.uniform(-settings.x0_amplitude, settings.x0_amplitude, size=n)
             U[q] = _excitation(rng, m, K, settings)
-            if settings.internal_input == "random" and p:
+            if settings.internal_input == "random" and pr:
                 a = settings.internal_amplitude
-                W[q] = rng.uniform(-a, a, size=(p, K))
-                Wbar[q] = rng.uniform(-a, a, size=(p, K))
+                W[q, :pr] = rng.uniform(-a, a, size=(pr, K))
+                Wbar[q, :pr] = rng.uniform(-a, a, size=(pr, K))
             if noise:  # drawn last, so noise-free data are the same with or without this option
                 nX[q], nXbar[q] = rng.standard_normal((2, n, K))
                 nD[q], nDbar[q] = rng.standard_normal((2, n, L))
     Dk = np.repeat(D, k_exp, axis=0)
     DW = np.einsum("snp,spt->snt", Dk, W)
     DWbar = np.einsum("snp,spt->snt", Dk, Wbar)
-    Xfull = _simulate(plant, x0, U, DW, settings)
-    Xbarfull = _simulate(plant, x0, np.zeros_like(U), DWbar, settings)
+    # both trajectories in one batch (the integration is row by row: the same numbers as two
+    # calls, at half the per-step overhead)
+    both = _simulate(
+        plant,
+        np.concatenate([x0, x0]),
+        np.concatenate([U, np.zeros_like(U)]),
+        np.concatenate([DW, DWbar]),
+        settings,
+    )
+    Xfull, Xbarfull = both[:SK], both[SK:]
     win = slice(lead, lead + L)
     if settings.derivative == "exact":
         # exact samples of f at the (float64) sampled states; in extended precision when asked,
