@@ -21,6 +21,11 @@ Usage::
 
     OPENBLAS_NUM_THREADS=1 python experiments/bench_size.py            # n = 2, 4, 6, 8, 10
     OPENBLAS_NUM_THREADS=1 python experiments/bench_size.py --sizes 2 6 --N 20
+
+Columns: ``cert`` the fraction of subsystems certified and verified at the end, ``first`` in
+round 0, ``net`` whether Theorem 3's small-gain composition holds for the network, ``RT ms``
+the design time per subsystem (data, SDP, ISM, verification), ``SDP ms`` its Theorem-2 part.
+``--N`` defaults to 100 so the per-shard costs of data collection are shared as in a real run.
 """
 
 from __future__ import annotations
@@ -175,14 +180,16 @@ def naive(n: int, n_sample: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=[2, 4, 6, 8, 10])
-    ap.add_argument("--N", type=int, default=10, help="subsystems per case")
+    ap.add_argument(
+        "--N", type=int, default=100, help="subsystems per case (shares the fixed costs)"
+    )
     ap.add_argument("--families", nargs="+", default=["chain", "oscillators", "random"])
     ap.add_argument("--naive", type=int, default=3, help="subsystems of the naive baseline")
     args = ap.parse_args()
     logging.getLogger("ddism_lab").setLevel(logging.ERROR)
     print(
         f"{'family':12s} {'n':>3s} {'m':>3s} {'z':>3s} {'T':>4s} {'cert':>5s} {'first':>6s} "
-        f"{'rounds':>6s} {'RT ms':>8s} {'SDP ms':>8s}  failures"
+        f"{'net':>4s} {'rounds':>6s} {'RT ms':>8s} {'SDP ms':>8s}  failures"
     )
     for n in args.sizes:
         for fam in args.families:
@@ -191,7 +198,8 @@ def main() -> None:
             r = one(fam, n, args.N)
             print(
                 f"{r['family']:12s} {r['n']:3d} {r['m']:3d} {r['z']:3d} {r['T']:4d} "
-                f"{r['frac']:5.0%} {r['first']:6.0%} {r['rounds']:6d} {r['rt_ms']:8.2f} "
+                f"{r['frac']:5.0%} {r['first']:6.0%} {'yes' if r['certified'] else 'no':>4s} "
+                f"{r['rounds']:6d} {r['rt_ms']:8.2f} "
                 f"{r['sdp_ms']:8.2f}  {r['failures']}",
                 flush=True,
             )
@@ -199,7 +207,7 @@ def main() -> None:
             b = naive(n, args.naive)
             print(
                 f"{'naive cvxpy':12s} {n:3d} {'':3s} {b['z']:3d} {'':4s} {b['naive_ok']:5.0%} "
-                f"{'':6s} {'':6s} {b['naive_ms']:8.2f}",
+                f"{'':6s} {'':4s} {'':6s} {b['naive_ms']:8.2f}",
                 flush=True,
             )
 

@@ -56,6 +56,7 @@ from ddism_lab.design.iss_region import (
     _closed_loop_modes,
     _resolve,
     _usable_passes,
+    closed_form_gamma,
     in_region,
 )
 from ddism_lab.design.iss_settings import (
@@ -88,8 +89,15 @@ __all__ = [
     "in_region",
 ]
 
+#: relative singular-value threshold for the range of ``E N`` (the actuated directions)
+_RANGE_TOL = 1e-9
 # the solver statuses (cvxpy's names; the direct interface reports the same strings)
 _OPTIMAL, _INFEASIBLE, _INFEASIBLE_INACCURATE = "optimal", "infeasible", "infeasible_inaccurate"
+_OPTIMAL_INACCURATE = "optimal_inaccurate"
+#: largest violation of eq. thm4 (relative to mu) that _rescale restores (the alpha's shrink by
+#: 1 / (1 - this) at most); the solver's tolerance is relative to the data's scale, which for
+#: ill-conditioned Lyapunov matrices (cond 1e6) reaches 1e-2 mu
+_RESCALE_MAX = 0.1
 #: names of :mod:`ddism_lab.design.iss_problem` importable from here, loaded on first use: the
 #: cvxpy form (and cvxpy's 0.8 s import) is needed only with ``design.interface=cvxpy``
 _LAZY = ("ISSProblem", "get_problem", "_CACHE")
@@ -147,6 +155,68 @@ def _nullspace_data(Delta: np.ndarray, E: np.ndarray, n: int):
     return Dpn, Nul, E @ Dpn, E @ Nul
 
 
+def _lmi_max(Phi, Gam, M1, M2, kappa, mu) -> float:
+    """``lambda_max`` of eq. ``thm4``'s ``W + W' + kappa Phi + mu I``, ``W = M1 Phi + M2 Gamma``."""
+    W = M1 @ Phi + M2 @ Gam
+    L = W + W.T + kappa * Phi + mu * np.eye(Phi.shape[0])
+    with np.errstate(all="ignore"):
+        try:
+            return float(np.linalg.eigvalsh(0.5 * (L + L.T))[-1])
+        except np.linalg.LinAlgError:
+            return float("inf")
+
+
+def _rescale(out, E, kappa, mu, ok, margin: float) -> None:
+    """Restore the LMI margin of eq. ``thm4`` lost to the solver's tolerance, exactly.
+
+    ``L(Phi, Y) = E Y + Y' E' + kappa Phi + mu I`` is affine with a constant ``mu I``, so for
+    ``s > 1`` ``L(s Phi, s Y) = s L(Phi, Y) - (s - 1) mu I`` (eq. ``thm3`` is linear and stays
+    exact). Where the returned point has ``lambda_max(L) = l > -margin`` (and ``l < 0.1 mu``,
+    :data:`_RESCALE_MAX`), ``s = (mu + margin) / (mu - l)`` gives ``lambda_max(L(s Phi, s Y)) <= -margin``. ``G_1 = Y P``
+    and hence ``K_i`` and the closed loop are unchanged; ``alpha1, alpha2`` scale by ``1 / s``
+    (``s - 1`` is of the order of the solver's tolerance). Verification still re-checks it.
+    """
+    rows = np.flatnonzero(ok)
+    if rows.size == 0:
+        return
+    Ph, Yr = out.Phi[rows], out.Y[rows]
+    EY = E[rows] @ Yr
+    n = Ph.shape[1]
+    L = EY + np.swapaxes(EY, 1, 2) + kappa[rows, None, None] * Ph
+    L = 0.5 * (L + np.swapaxes(L, 1, 2)) + mu[rows, None, None] * np.eye(n)
+    with np.errstate(all="ignore"):
+        lam = np.linalg.eigvalsh(L)[:, -1]
+    mr = mu[rows]
+    fix = np.isfinite(lam) & (lam > -margin) & (lam < _RESCALE_MAX * mr)
+    if not fix.any():
+        return
+    # a little above the exact factor: the re-check evaluates E Y in a different order
+    sc = (mr[fix] + 2.0 * margin) / (mr[fix] - lam[fix])
+    r = rows[fix]
+    out.Phi[r] *= sc[:, None, None]
+    out.Y[r] *= sc[:, None, None]
+
+
+def _paper_leaves_region(M2: np.ndarray, kappa, mu, settings: ISSSettings) -> np.ndarray:
+    """Rows whose paper SDP (``max_alpha1``) provably has no optimum inside the LMI region.
+
+    Where ``E N`` has rank ``n`` (every direction actuated), eq. ``thm4`` holds for every
+    ``Phi`` with a suitable ``Gamma`` (elimination lemma), so the optimum of ``max_alpha1`` is
+    ``t* = eps`` (``Phi = eps I``). With ``Phi <= t* I`` eq. ``thm4`` gives ``tr F_1 <=
+    -n (kappa + (mu + eps) / t*) / 2``, so some mode has ``|lambda| >= (kappa + (mu + eps) /
+    eps) / 2``; beyond ``omega`` no optimum lies in the disk and the region's SDP is solved
+    directly (the paper's solve would be discarded).
+    """
+    S, n, r = M2.shape
+    if r < n:
+        return np.zeros(S, bool)
+    sv = np.linalg.svd(M2, compute_uv=False)
+    full = sv[:, n - 1] > _RANGE_TOL * sv[:, 0]
+    eps = settings.lmi_margin
+    bound = 0.5 * (np.asarray(kappa, float) + (np.asarray(mu, float) + eps) / eps)
+    return full & (bound > settings.omega * (1 + 1e-3))
+
+
 def solve_iss_batch(
     Delta: np.ndarray,
     E: np.ndarray,
@@ -193,6 +263,15 @@ def solve_iss_batch(
             _, _, Vt2 = np.linalg.svd(M2, full_matrices=False)
             Vm = np.swapaxes(Vt2[:, :m], 1, 2)  # (S, r, m)
             Nul, M2 = Nul @ Vm, M2 @ Vm
+        elif M2.shape[2] > 1:
+            # only the row space of E N enters the LMIs (E N Gamma); directions of Gamma in its
+            # numerical null space change neither eq. thm4 nor K = U Y P (E N = B U N), so the
+            # SDP keeps the numerically nonzero ones: its size no longer grows with T - z
+            _, sv2, Vt2 = np.linalg.svd(M2, full_matrices=False)
+            keep = int((sv2 > _RANGE_TOL * sv2[:, :1]).sum(axis=1).max())
+            if keep < M2.shape[2]:
+                Vk = np.swapaxes(Vt2[:, :keep], 1, 2)
+                Nul, M2 = Nul @ Vk, M2 @ Vk
         # the retries (_usable_passes) use, if asked, a change of variables (same feasible
         # set): the particular solution of eq. thm3 with no input, U Y_0 = 0, i.e. Y_0 =
         # (I - N (U N)^+ U) Delta^+ [Phi; 0]. Then M1 = E Y_0 Phi^-1 is the open loop's linear
@@ -247,10 +326,17 @@ def solve_iss_batch(
         )
     t_setup = (time.perf_counter() - t0) / S
     Gam = np.zeros((S, Nul.shape[2] if settings.formulation == "eliminated" else T - z, n))
+    resolved = np.zeros(S, bool)  # rows whose Gam is in the input-free parametrisation
+    cf_ok = settings.formulation == "eliminated" and not gain
     omega = settings.omega
     spectral = settings.formulation == "eliminated" and np.isfinite(omega)
     always = spectral and settings.spectral_rule == "always"
+    skip = np.zeros(S, bool)
+    if spectral and not always and not gain and settings.objective == "max_alpha1":
+        skip = _paper_leaves_region(M2, kappa, mu, settings)
     for r in range(0 if always else S):
+        if skip[r]:
+            continue
         ts = time.perf_counter()
         try:
             if settings.formulation == "literal":
@@ -283,6 +369,18 @@ def solve_iss_batch(
             out.status[r] = int(Status.SDP_INFEASIBLE)
             out.messages[r] = f"solver status {status}; {HINTS[Status.SDP_INFEASIBLE]}"
             continue
+        if status == _OPTIMAL_INACCURATE and sol["Phi"] is not None and cf_ok:
+            # an almost-solved point: its Phi with the closed-form Gamma (elimination lemma)
+            # is kept when eq. thm4 then holds to within what _rescale restores exactly
+            Ph = 0.5 * (sol["Phi"] + sol["Phi"].T)
+            g = closed_form_gamma(Ph, M1_re[r], M2[r], kappa[r], mu[r], settings.lmi_margin)
+            if g is not None and _lmi_max(Ph, g, M1_re[r], M2[r], kappa[r], mu[r]) < (
+                _RESCALE_MAX * mu[r]
+            ):
+                out.Phi[r], Gam[r], resolved[r] = Ph, g, True
+                out.status[r] = int(Status.CERTIFIED)
+                out.solver_status[r] += "+gamma:closed_form"
+                continue
         if status != _OPTIMAL or sol["Phi"] is None:
             out.messages[r] = f"solver status {status}; {HINTS[Status.SDP_FAILED]}"
             continue
@@ -293,7 +391,6 @@ def solve_iss_batch(
         else:
             out.Y[r], out.G[r, :, n:] = sol["Y"], sol["G2"]
     if settings.formulation == "eliminated":
-        resolved = np.zeros(S, bool)
         _usable_passes(
             out,
             Gam,
@@ -308,6 +405,7 @@ def solve_iss_batch(
             m=m,
             Q=gain_blocks(Dpn_re) if gain else None,
             always=always,
+            skip=skip,
             M1_re=M1_re,
             resolved=resolved,
         )
@@ -317,6 +415,7 @@ def solve_iss_batch(
     if settings.formulation == "eliminated":
         out.Y = np.where(ok[:, None, None], Dpn @ np.nan_to_num(out.Phi) + Nul @ Gam, np.nan)
         out.G[:, :, n:] = G2
+    _rescale(out, E, kappa, mu, ok, settings.lmi_margin)
     with np.errstate(all="ignore"):
         det_ok = ok & (np.abs(np.linalg.det(np.nan_to_num(out.Phi))) > 0)
         P = np.full((S, n, n), np.nan)

@@ -15,7 +15,7 @@ import numpy as np
 from ddism_lab.design.direct import assemble_batch, solve_assembled
 from ddism_lab.design.status import HINTS, Status
 
-__all__ = ["in_region", "CAP_RELAX"]
+__all__ = ["in_region", "CAP_RELAX", "closed_form_gamma"]
 
 
 def in_region(lam: np.ndarray, omega: float, rtol: float = 1e-3) -> np.ndarray:
@@ -97,12 +97,52 @@ def _closed_loop_modes(out, Gam, M1, M2, r) -> np.ndarray:
             return np.array([np.inf])
 
 
+def closed_form_gamma(Phi, M1, M2, kappa, mu, eps) -> np.ndarray | None:
+    """A ``Gamma`` for the given ``Phi`` in closed form (elimination lemma), or None.
+
+    With ``Q = M1 Phi + Phi M1' + kappa Phi + (mu + eps) I``, ``R`` an orthonormal basis of the
+    range of ``M2 = E N`` and ``N_`` of its complement, ``Gamma = (R' M2)^+ X`` with ``X =
+    -(R' Q R / 2 + mu / 2 I) R' - R' Q N_ N_'`` makes eq. ``thm4`` (with its margin) read
+    ``blkdiag(-mu I, N_' Q N_)`` in the basis ``[R, N_]``: negative definite wherever the SDP's
+    own ``Gamma`` made it so (the unactuated block ``N_' Q N_`` does not depend on ``Gamma``),
+    with the smallest input the block structure allows (no extra damping beyond ``mu``).
+    """
+    n = Phi.shape[0]
+    if M2.shape[1] == 0:
+        return None
+    Uu, s, _ = np.linalg.svd(M2)
+    if not (np.isfinite(s).all() and s[0] > 0):
+        return None
+    rk = int((s > 1e-9 * s[0]).sum())
+    R, Nn = Uu[:, :rk], Uu[:, rk:]
+    Q = M1 @ Phi
+    Q = Q + Q.T + kappa * Phi + (mu + eps) * np.eye(n)
+    X = -(0.5 * (R.T @ Q @ R) + 0.5 * mu * np.eye(rk)) @ R.T - (R.T @ Q @ Nn) @ Nn.T
+    return np.linalg.pinv(R.T @ M2) @ X
+
+
 #: factors on ``design.cond_cap`` tried where the capped SDP is infeasible (max_alpha1)
 CAP_RELAX = (1.0, 1e2, 1e4)
 
 
 def _usable_passes(
-    out, Gam, M1, M2, M2s, nscale, kappa, mu, settings, *, n, m, Q, always, M1_re, resolved
+    out,
+    Gam,
+    M1,
+    M2,
+    M2s,
+    nscale,
+    kappa,
+    mu,
+    settings,
+    *,
+    n,
+    m,
+    Q,
+    always,
+    M1_re,
+    resolved,
+    skip=None,
 ):
     """Beyond the paper's single solve: relax the cap on ``cond(Phi)``, then the LMI region.
 
@@ -121,11 +161,16 @@ def _usable_passes(
     omega = settings.omega
     spectral = np.isfinite(omega)
     S = out.status.shape[0]
+    # index of the first cap worth trying with the region: the region's feasible set lies
+    # inside the paper's, so a cap at which the paper's SDP is infeasible is infeasible with
+    # the region too (those solves are skipped)
+    start = np.zeros(S, np.int64)
     if not always:
         rows = np.flatnonzero(out.status == int(Status.SDP_INFEASIBLE))
-        for cap in caps[1:]:
+        for j, cap in enumerate(caps[1:], start=1):
             if rows.size == 0:
                 break
+            tried = rows
             rows, _ = _resolve(
                 rows,
                 out,
@@ -143,24 +188,46 @@ def _usable_passes(
                 omega=np.inf,
                 resolved=resolved,
             )
+            start[np.setdiff1d(tried, rows)] = j
+        start[rows] = len(caps)  # infeasible at every cap: so is the region
     if not spectral:
         return
     fast = np.full(S, np.nan)
-    need = list(range(S)) if always else []
-    first_failed = (out.status == int(Status.SDP_FAILED)) & (not always)
+    skip = np.zeros(S, bool) if skip is None else skip
+    need = list(range(S)) if always else [int(r) for r in np.flatnonzero(skip)]
+    first_failed = (out.status == int(Status.SDP_FAILED)) & (not always) & ~skip
     if not always:
         # the paper's SDP stalled (inaccurate): the region often conditions it, try it too
         need += [int(r) for r in np.flatnonzero(first_failed)]
         for r in np.flatnonzero(out.status == int(Status.CERTIFIED)):
-            lam = _closed_loop_modes(out, Gam, M1, M2, r)
+            # Gam of a row re-solved above belongs to the input-free particular solution
+            M1r = M1_re if resolved[r] else M1
+            lam = _closed_loop_modes(out, Gam, M1r, M2, r)
             fast[r] = np.abs(lam).max()
-            if not in_region(lam, omega).all():
-                need.append(r)
-    rows = np.asarray(need, dtype=np.int64)
+            if in_region(lam, omega).all():
+                continue
+            # the paper's optimum fixes Phi, not Gamma: the closed-form Gamma of the same Phi
+            # (elimination lemma; input-free particular solution, so no skew part beyond the
+            # open loop's) is a paper optimum too and often gives a slower loop
+            g = closed_form_gamma(out.Phi[r], M1_re[r], M2[r], kappa[r], mu[r], settings.lmi_margin)
+            if g is not None:
+                gam_r = Gam[r].copy()
+                Gam[r] = g
+                lam2 = _closed_loop_modes(out, Gam, M1_re, M2, r)
+                if np.all(np.isfinite(lam2)) and in_region(lam2, omega).all():
+                    out.solver_status[r] += "+gamma:closed_form"
+                    resolved[r] = True  # Y in the input-free parametrisation
+                    continue
+                Gam[r] = gam_r
+            need.append(r)
+    pending = np.asarray(need, dtype=np.int64)
+    rows = pending[:0]
     labels: list[str] = []
-    for cap in caps:
+    for j, cap in enumerate(caps):
+        # rows still unsolved plus those whose first feasible cap is this one
+        rows = np.concatenate([rows, pending[start[pending] == j]])
         if rows.size == 0:
-            return
+            continue
         rows, labels = _resolve(
             rows,
             out,
@@ -183,12 +250,20 @@ def _usable_passes(
             out.messages[r] += f" (and with the LMI region: {status})"
             continue
         out.status[r] = int(Status.GAIN_EXCESSIVE)
-        seen = (
-            f"the paper's SDP gives a data-based closed loop F_1 with modes outside the disk "
-            f"|lambda + w/2| <= w/2 (fastest |lambda|={fast[r]:.3g} rad/s)"
-            if np.isfinite(fast[r])
-            else "design.spectral_rule=always"
-        )
+        if np.isfinite(fast[r]):
+            seen = (
+                f"the paper's SDP gives a data-based closed loop F_1 with modes outside the "
+                f"disk |lambda + w/2| <= w/2 (fastest |lambda|={fast[r]:.3g} rad/s)"
+            )
+        elif skip[r]:
+            seen = (
+                "every direction is actuated (rank E N = n), so the paper's SDP has its "
+                "optimum at Phi = lmi_margin I, whose closed loop is faster than the disk "
+                "|lambda + w/2| <= w/2"
+            )
+        else:
+            seen = "design.spectral_rule=always"
+
         out.messages[r] = (
             f"{seen}, w = design.step_fraction / design.step = {settings.step_fraction:g} / "
             f"{settings.step:g} s = {omega:.4g} rad/s, and the SDP with that region is {status} "
