@@ -20,7 +20,7 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["svec", "solve_eliminated_direct"]
+__all__ = ["svec", "solve_eliminated_direct", "solve_reduced"]
 
 _SQRT2 = np.sqrt(2.0)
 
@@ -319,3 +319,61 @@ def solve_eliminated_direct(
         objective=objective,
     )
     return solve_assembled(A[0], b[0], M1.shape[0], M2.shape[1], objective, max_iter)
+
+
+def solve_reduced(
+    M1: np.ndarray,
+    Nn: np.ndarray,
+    *,
+    kappa: float,
+    mu: float,
+    lmi_margin: float,
+    cond_cap: float,
+    objective: str,
+    max_iter: int = 200,
+) -> tuple[str, np.ndarray | None]:
+    """The paper's SDP with ``Gamma`` eliminated; returns ``(status, Phi)``.
+
+    Elimination lemma: ``M1 Phi + Phi M1' + M2 Gamma + Gamma' M2' + kappa Phi + (mu + eps) I
+    < 0`` has a solution ``Gamma`` if and only if ``N' (M1 Phi + Phi M1' + kappa Phi) N +
+    (mu + eps) I < 0`` with ``N`` (``Nn``, n x k, orthonormal) spanning the complement of the
+    range of ``M2`` (the unactuated directions). Same ``Phi`` feasible set and optimum, the
+    eq. ``thm4`` block shrinks from n to k = n - rank(M2) and the ``(T - z) n`` coordinates of
+    ``Gamma`` leave the problem; ``Gamma`` follows in closed form
+    (:func:`ddism_lab.design.iss_region.closed_form_gamma`).
+    """
+    n = M1.shape[0]
+    k = Nn.shape[1]
+    st = _structure(n, 0, objective)
+    d, kphi = st["d"], st["kphi"]
+    A_rest, cones_rest = st["A"][d:], st["cones"][1:]
+    b_rest = np.zeros(A_rest.shape[0])
+    eps = float(lmi_margin)
+    b_rest[:d] = -eps * st["sI"]  # Phi - eps I
+    if objective == "max_alpha1":
+        A_rest = A_rest.copy()
+        A_rest[2 * d : 3 * d, st["t_col"]] = st["sI"] / float(cond_cap)
+    if k:
+        Eb = st["Eb"]
+        ME = M1[None] @ Eb + kappa * 0.5 * Eb  # (kphi, n, n): M1 E_j + kappa E_j / 2
+        L = np.swapaxes(Nn, 0, 1)[None] @ (ME + np.swapaxes(ME, 1, 2)) @ Nn[None]
+        A_red = np.zeros((k * (k + 1) // 2, st["nv"]))
+        A_red[:, :kphi] = svec(L).T
+        A = np.vstack([A_red, A_rest])
+        b = np.concatenate([-(float(mu) + eps) * svec(np.eye(k)), b_rest])
+        cones = [clarabel.PSDTriangleConeT(k), *cones_rest]
+    else:
+        A, b, cones = A_rest, b_rest, cones_rest
+    solver = clarabel.DefaultSolver(
+        st["P"], st["q"], sp.csc_matrix(A), b, cones, _settings(max_iter)
+    )
+    sol = solver.solve()
+    label = _LABELS.get(str(sol.status), str(sol.status).lower())
+    if label not in ("optimal", "optimal_inaccurate"):
+        return label, None
+    x = np.asarray(sol.x)
+    r_idx, c_idx, _ = _triu(n)
+    Phi = np.zeros((n, n))
+    Phi[r_idx, c_idx] = x[:kphi]
+    Phi[c_idx, r_idx] = x[:kphi]
+    return label, Phi

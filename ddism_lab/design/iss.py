@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ddism_lab.design.direct import assemble_batch, solve_assembled
+from ddism_lab.design.direct import assemble_batch, solve_assembled, solve_reduced
 from ddism_lab.design.iss_data import (
     _row_rel,
     check_data,
@@ -91,6 +91,9 @@ __all__ = [
 
 #: relative singular-value threshold for the range of ``E N`` (the actuated directions)
 _RANGE_TOL = 1e-9
+#: from this many states on, the paper's SDP is solved with Gamma eliminated (direct
+#: interface): below it the full problem costs well under a millisecond
+_REDUCE_MIN_N = 4
 # the solver statuses (cvxpy's names; the direct interface reports the same strings)
 _OPTIMAL, _INFEASIBLE, _INFEASIBLE_INACCURATE = "optimal", "infeasible", "infeasible_inaccurate"
 _OPTIMAL_INACCURATE = "optimal_inaccurate"
@@ -263,10 +266,12 @@ def solve_iss_batch(
             _, _, Vt2 = np.linalg.svd(M2, full_matrices=False)
             Vm = np.swapaxes(Vt2[:, :m], 1, 2)  # (S, r, m)
             Nul, M2 = Nul @ Vm, M2 @ Vm
-        elif M2.shape[2] > 1:
+        elif M2.shape[2] > 1 and not settings.gain_weight > 0:
             # only the row space of E N enters the LMIs (E N Gamma); directions of Gamma in its
             # numerical null space change neither eq. thm4 nor K = U Y P (E N = B U N), so the
             # SDP keeps the numerically nonzero ones: its size no longer grows with T - z
+            # (not with gain_weight, whose block U N Gamma was tuned on all of N: measured,
+            # one subsystem of tests/test_mixed.py then ends at |K_1| = 9e3 instead of 2e2)
             _, sv2, Vt2 = np.linalg.svd(M2, full_matrices=False)
             keep = int((sv2 > _RANGE_TOL * sv2[:, :1]).sum(axis=1).max())
             if keep < M2.shape[2]:
@@ -309,7 +314,36 @@ def solve_iss_batch(
         )
         return Q1 / gscale[:, None, None], Q2 / gscale[:, None, None]
 
-    if settings.interface == "direct":
+    # the paper's SDP with Gamma eliminated (direct interface, from n = _REDUCE_MIN_N on)
+    reduce = (
+        settings.interface == "direct"
+        and settings.formulation == "eliminated"
+        and not gain
+        and n >= _REDUCE_MIN_N
+    )
+    reduced_solve = None
+    if reduce:
+        U2, s2, _ = np.linalg.svd(M2)
+        rk = (s2 > _RANGE_TOL * np.maximum(s2[:, :1], 1e-300)).sum(axis=1)
+
+        def reduced_solve(r: int, cap: float):
+            status, Ph = solve_reduced(
+                M1_re[r],
+                U2[r][:, rk[r] :],
+                kappa=kappa[r],
+                mu=mu[r],
+                lmi_margin=settings.lmi_margin,
+                cond_cap=cap,
+                objective=settings.objective,
+                max_iter=settings.max_iter,
+            )
+            if Ph is None:
+                return status, None, None
+            Ph = 0.5 * (Ph + Ph.T)
+            g = closed_form_gamma(Ph, M1_re[r], M2[r], kappa[r], mu[r], settings.lmi_margin)
+            return status, Ph, g
+
+    if settings.interface == "direct" and not reduce:
         Q1 = Q2 = None
         if gain:
             Q1, Q2 = gain_blocks(Dpn)
@@ -343,6 +377,9 @@ def solve_iss_batch(
                 status, sol = prob.solve(
                     kappa=kappa[r], mu=mu[r], max_iter=settings.max_iter, Delta=Delta[r], E=E[r]
                 )
+            elif reduce:
+                status, Phi_r, Gam_r = reduced_solve(r, settings.cond_cap)
+                sol = {"Phi": Phi_r, "Gamma": Gam_r}
             elif settings.interface == "direct":
                 status, Phi_r, Gam_r = solve_assembled(
                     A_all[r],
@@ -386,7 +423,13 @@ def solve_iss_batch(
             continue
         out.Phi[r] = 0.5 * (sol["Phi"] + sol["Phi"].T)
         out.status[r] = int(Status.CERTIFIED)
-        if settings.formulation == "eliminated":
+        if reduce:
+            if sol["Gamma"] is None:
+                out.status[r] = int(Status.SDP_FAILED)
+                out.messages[r] = "no closed-form Gamma; " + HINTS[Status.SDP_FAILED]
+                continue
+            Gam[r], resolved[r] = sol["Gamma"], True  # M1_re parametrisation, unscaled
+        elif settings.formulation == "eliminated":
             Gam[r] = sol["Gamma"] / nscale[r][:, None]
         else:
             out.Y[r], out.G[r, :, n:] = sol["Y"], sol["G2"]
@@ -406,6 +449,7 @@ def solve_iss_batch(
             Q=gain_blocks(Dpn_re) if gain else None,
             always=always,
             skip=skip,
+            reduced_solve=reduced_solve,
             M1_re=M1_re,
             resolved=resolved,
         )

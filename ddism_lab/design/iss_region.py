@@ -15,7 +15,7 @@ import numpy as np
 from ddism_lab.design.direct import assemble_batch, solve_assembled
 from ddism_lab.design.status import HINTS, Status
 
-__all__ = ["in_region", "CAP_RELAX", "closed_form_gamma"]
+__all__ = ["in_region", "CAP_RELAX", "closed_form_gamma", "fully_actuated_optimum"]
 
 
 def in_region(lam: np.ndarray, omega: float, rtol: float = 1e-3) -> np.ndarray:
@@ -34,7 +34,23 @@ def in_region(lam: np.ndarray, omega: float, rtol: float = 1e-3) -> np.ndarray:
 
 
 def _resolve(
-    rows, out, Gam, M1, M2s, nscale, kappa, mu, settings, *, n, m, Q, cond_cap, omega, resolved
+    rows,
+    out,
+    Gam,
+    M1,
+    M2s,
+    nscale,
+    kappa,
+    mu,
+    settings,
+    *,
+    n,
+    m,
+    Q,
+    cond_cap,
+    omega,
+    resolved,
+    reduced_solve=None,
 ):
     """Theorem 2 again for ``rows`` (cap ``cond_cap``, LMI region of ``omega`` if finite).
 
@@ -43,6 +59,8 @@ def _resolve(
     """
     gain = Q is not None
     disk = np.isfinite(omega)
+    if reduced_solve is not None and not disk and not gain:
+        return _resolve_reduced(rows, out, Gam, cond_cap, resolved, reduced_solve)
     A_d, b_d = assemble_batch(
         M1[rows],
         M2s[rows],
@@ -87,6 +105,28 @@ def _resolve(
     return np.asarray(left, dtype=np.int64), labels
 
 
+def _resolve_reduced(rows, out, Gam, cond_cap, resolved, reduced_solve):
+    """:func:`_resolve` without the region, with ``Gamma`` eliminated (``solve_reduced``)."""
+    left, labels = [], []
+    for r in rows:
+        ts = time.perf_counter()
+        try:
+            status, Phi_r, Gam_r = reduced_solve(int(r), cond_cap)
+        except (ValueError, ArithmeticError, RuntimeError) as exc:
+            status, Phi_r, Gam_r = f"solver error ({exc})", None, None
+        out.t_sdp[r] += time.perf_counter() - ts
+        out.solver_status[r] = f"{out.solver_status[r]}+cap={cond_cap:g}:{status}".lstrip("+")
+        if status in ("optimal", "optimal_inaccurate") and Gam_r is not None:
+            out.Phi[r], Gam[r] = Phi_r, Gam_r
+            out.status[r] = int(Status.CERTIFIED)
+            out.messages[r] = ""
+            resolved[r] = True
+        else:
+            left.append(r)
+            labels.append(status)
+    return np.asarray(left, dtype=np.int64), labels
+
+
 def _closed_loop_modes(out, Gam, M1, M2, r) -> np.ndarray:
     """Eigenvalues of the data-based ``F_1 = E Y P = (M1 Phi + M2 Gamma) Phi^-1``."""
     with np.errstate(all="ignore"):
@@ -121,6 +161,29 @@ def closed_form_gamma(Phi, M1, M2, kappa, mu, eps) -> np.ndarray | None:
     return np.linalg.pinv(R.T @ M2) @ X
 
 
+def fully_actuated_optimum(M1, M2, kappa, mu, eps, omega):
+    """The optimum of ``max_alpha1`` with the LMI region when ``E N`` has rank n, or None.
+
+    Every ``W = M1 Phi + M2 Gamma`` is then reachable (``Gamma = M2^+ (W - M1 Phi)``). Any
+    feasible point has a mode with ``Re lambda <= -(kappa + (mu + eps) / t) / 2`` (trace of eq.
+    ``thm4`` with ``Phi <= t I``) and the disk needs ``Re lambda >= -omega``, so ``t >= t* =
+    (mu + eps) / (2 omega - kappa)``; ``Phi = t* I``, ``W = -omega Phi`` (every mode at
+    ``-omega``, on the disk's edge; eq. ``thm4`` holds with its margin ``eps`` exactly, and
+    ``cond(Phi) = 1``) attains it.
+    """
+    n = M1.shape[0]
+    if not (np.isfinite(omega) and 2.0 * omega > kappa) or M2.shape[1] < n:
+        return None
+    t = max((mu + eps) / (2.0 * omega - kappa), eps)
+    Phi = t * np.eye(n)
+    G = np.linalg.pinv(M2) @ (-omega * Phi - M1 @ Phi)
+    if not np.isfinite(G).all() or np.abs(M2 @ G + M1 @ Phi + omega * Phi).max() > 1e-9 * (
+        omega * t
+    ):
+        return None  # not full row rank after all
+    return Phi, G
+
+
 #: factors on ``design.cond_cap`` tried where the capped SDP is infeasible (max_alpha1)
 CAP_RELAX = (1.0, 1e2, 1e4)
 
@@ -143,6 +206,7 @@ def _usable_passes(
     M1_re,
     resolved,
     skip=None,
+    reduced_solve=None,
 ):
     """Beyond the paper's single solve: relax the cap on ``cond(Phi)``, then the LMI region.
 
@@ -187,6 +251,7 @@ def _usable_passes(
                 cond_cap=cap,
                 omega=np.inf,
                 resolved=resolved,
+                reduced_solve=reduced_solve,
             )
             start[np.setdiff1d(tried, rows)] = j
         start[rows] = len(caps)  # infeasible at every cap: so is the region
@@ -194,7 +259,18 @@ def _usable_passes(
         return
     fast = np.full(S, np.nan)
     skip = np.zeros(S, bool) if skip is None else skip
-    need = list(range(S)) if always else [int(r) for r in np.flatnonzero(skip)]
+    need = []
+    for r in np.flatnonzero(skip):
+        sol = fully_actuated_optimum(M1_re[r], M2[r], kappa[r], mu[r], settings.lmi_margin, omega)
+        if sol is None:
+            need.append(int(r))
+            continue
+        out.Phi[r], Gam[r] = sol
+        out.status[r] = int(Status.CERTIFIED)
+        out.solver_status[r] = "region:closed_form"
+        resolved[r] = True
+    if always:
+        need = list(range(S))
     first_failed = (out.status == int(Status.SDP_FAILED)) & (not always) & ~skip
     if not always:
         # the paper's SDP stalled (inaccurate): the region often conditions it, try it too
