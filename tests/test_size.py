@@ -1,0 +1,130 @@
+"""The Theorem-2 SDP at the size of the problem (issue 19): eliminated Gamma, closed forms.
+
+Each shortcut is checked against the full SDP it replaces, and a user's plant of n = 6 states
+written as config strings is designed with the defaults.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import compose
+
+from ddism_lab.design.direct import assemble_batch, solve_assembled, solve_reduced
+from ddism_lab.design.iss_region import closed_form_gamma, fully_actuated_optimum, in_region
+from ddism_lab.pipeline import run
+
+
+def _lmi_max(Phi, Gam, M1, M2, kappa=1.0, mu=1.0):
+    W = M1 @ Phi + M2 @ Gam
+    return np.linalg.eigvalsh(W + W.T + kappa * Phi + mu * np.eye(Phi.shape[0]))[-1]
+
+
+def _data(n, m, seed):
+    """``M1`` (open loop) and ``M2 = E N`` of rank m for a chain-like plant (n x (m + 1))."""
+    rng = np.random.default_rng(seed)
+    M1 = np.diag(np.ones(n - 1), 1) + 0.1 * rng.standard_normal((n, n))
+    B = np.vstack([np.zeros((n - m, m)), np.eye(m)])
+    M2 = B @ rng.standard_normal((m, m + 1))  # one direction of Gamma is inert
+    return M1, M2
+
+
+@pytest.mark.parametrize(("n", "m", "cap"), [(4, 2, 1e4), (5, 3, 1e2), (6, 2, 1e6)])
+def test_reduced_sdp_has_the_full_sdps_optimum(n, m, cap):
+    """Elimination lemma: same optimum lambda_max(Phi); the closed-form Gamma satisfies thm4."""
+    M1, M2 = _data(n, m, seed=n)
+    A, b = assemble_batch(
+        M1[None],
+        M2[None],
+        np.ones(1),
+        np.ones(1),
+        lmi_margin=1e-6,
+        cond_cap=cap,
+        objective="max_alpha1",
+    )
+    st_full, Phi_full, _ = solve_assembled(A[0], b[0], n, M2.shape[1], "max_alpha1")
+    U, s, _ = np.linalg.svd(M2)
+    Nn = U[:, m:]
+    st_red, Phi = solve_reduced(
+        M1, Nn, kappa=1.0, mu=1.0, lmi_margin=1e-6, cond_cap=cap, objective="max_alpha1"
+    )
+    assert st_full == st_red
+    if st_full != "optimal":
+        pytest.skip(f"this draw is {st_full} at cap {cap:g}")
+    t_full, t_red = np.linalg.eigvalsh(Phi_full)[-1], np.linalg.eigvalsh(Phi)[-1]
+    assert t_red == pytest.approx(t_full, rel=1e-5)
+    G = closed_form_gamma(Phi, M1, M2, 1.0, 1.0, 1e-6)
+    assert _lmi_max(Phi, G, M1, M2) < 0  # eq. thm4 with the returned numbers
+    # unactuated block untouched, actuated block -mu I (basis [R, N]): nothing faster needed
+    W = M1 @ Phi + M2 @ G
+    L = W + W.T + Phi + (1 + 1e-6) * np.eye(n)
+    R = U[:, :m]
+    np.testing.assert_allclose(R.T @ L @ R, -np.eye(m), atol=1e-8 * np.abs(L).max())
+    np.testing.assert_allclose(R.T @ L @ Nn, 0.0, atol=1e-8 * np.abs(L).max())
+
+
+def test_fully_actuated_optimum_is_the_region_sdps():
+    """rank(E N) = n: Phi = t* I, every mode at -omega; the region's SDP gives the same t*."""
+    n, omega = 4, 2000.0
+    rng = np.random.default_rng(1)
+    M1 = rng.standard_normal((n, n))
+    M2 = rng.standard_normal((n, n + 1))
+    Phi, G = fully_actuated_optimum(M1, M2, 1.0, 1.0, 1e-6, omega)
+    assert _lmi_max(Phi, G, M1, M2) < 0
+    lam = np.linalg.eigvals((M1 @ Phi + M2 @ G) @ np.linalg.inv(Phi))
+    assert in_region(lam, omega).all()
+    np.testing.assert_allclose(lam, -omega, rtol=1e-9)
+    A, b = assemble_batch(
+        M1[None],
+        M2[None],
+        np.ones(1),
+        np.ones(1),
+        lmi_margin=1e-6,
+        cond_cap=100.0,
+        objective="max_alpha1",
+        disk=np.array([omega]),
+    )
+    status, Phi_sdp, _ = solve_assembled(A[0], b[0], n, n + 1, "max_alpha1", disk=True)
+    assert status == "optimal"
+    # the SDP cannot beat the closed form (up to its tolerance)
+    assert np.linalg.eigvalsh(Phi_sdp)[-1] >= Phi[0, 0] * (1 - 1e-5)
+    assert np.linalg.eigvalsh(Phi_sdp)[-1] == pytest.approx(Phi[0, 0], rel=1e-4)
+    # not fully actuated: no closed form
+    assert fully_actuated_optimum(M1, M2[:, :2] @ np.ones((2, n + 1)), 1, 1, 1e-6, omega) is None
+
+
+def _chain(n: int) -> list[str]:
+    """A chain of integrators, quadratic terms in its two actuated rows (config strings)."""
+    f = [f"x{k + 2}" for k in range(n - 2)] + [f"x{n} + x1*x2", f"-x{n - 1} + x1**2 + x{n}**2"]
+    rows = ["[0.0,0.0]"] * (n - 2) + ["[1.0,0.0]", "[0.0,1.0]"]
+    return [
+        "plant.f=[" + ",".join(f"'{e}'" for e in f) + "]",
+        "plant.B=[" + ",".join(rows) + "]",
+        "plant.gamma=['0.5*sin(10*t)','0']",
+        "plant.gamma_bound=0.5",
+        "dictionary=polynomial",
+        "dictionary.degree=2",
+    ]
+
+
+def test_six_state_chain_certified_with_the_defaults():
+    """n = 6, z = 27, m = 2: certified and composed in round 0 with the defaults."""
+    cfg = compose(
+        [
+            "experiment=smoke",
+            "topology.n_subsystems=4",
+            "topology.pattern=null",
+            "parallel=sequential",
+            "logger=none",
+            "sim.enabled=false",
+            *_chain(6),
+        ]
+    )
+    res = run(cfg)
+    m, b = res.metrics, res.block
+    assert m["z"] == 27 and m["certified"] and len(m["rounds"]) == 1
+    assert b.ok.all()
+    sc = b.scalars
+    assert np.all(sc["lmi_max_eig"] < 0) and np.all(sc["phi_min_eig"] > 0)
+    # usable gains: the data-based closed loop inside the LMI region of the run's step
+    assert np.all(sc["euler_margin"] > 0)
