@@ -26,7 +26,12 @@ import numpy as np
 
 from ddism_lab.config import RunSettings
 from ddism_lab.data import collect_trajectories
-from ddism_lab.design.algorithm import DesignBlock, design_dataset, run_algorithm1
+from ddism_lab.design.algorithm import (
+    CollectionPlan,
+    DesignBlock,
+    design_dataset,
+    run_algorithm1,
+)
 from ddism_lab.design.compose import NetworkCertificate, NetworkCLF, check_small_gain
 from ddism_lab.design.status import Status
 from ddism_lab.dictionary import Dictionary
@@ -337,9 +342,13 @@ def tune_kappa(network: Network, settings: RunSettings, *, n_samples: int = 8):
 
         ds = recorded_dataset(settings, network, idx)
     else:
-        ds = collect_trajectories(
-            plant, settings.data, idx, D, Dn, seed=settings.seed, round_=10**6
-        )
+        # round 0's samples (T_min = z_i + m_i from ceil(T_min / data.T) experiment pairs)
+        data_s, T0 = settings.data, settings.data.T
+        if settings.design.T_min > T0:
+            k = min(-(-settings.design.T_min // T0), settings.design.max_experiments)
+            T1 = dataclasses.replace(data_s, T=settings.design.T_min)
+            data_s = CollectionPlan(k, 1.0).apply(T1)
+        ds = collect_trajectories(plant, data_s, idx, D, Dn, seed=settings.seed, round_=10**6)
     curve = alpha1_curve(ds, network.dictionary, settings.design.iss, mu=settings.mu)
     rho = network.D_norm() ** 2 / settings.mu
     inflow = network.interconnection.out_sum(rho)
