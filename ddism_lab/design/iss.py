@@ -169,7 +169,7 @@ def _lmi_max(Phi, Gam, M1, M2, kappa, mu) -> float:
             return float("inf")
 
 
-def _rescale(out, E, kappa, mu, ok, margin: float) -> None:
+def _rescale(out, E, kappa, mu, ok, margin: float, Gam=None) -> None:
     """Restore the LMI margin of eq. ``thm4`` lost to the solver's tolerance, exactly.
 
     ``L(Phi, Y) = E Y + Y' E' + kappa Phi + mu I`` is affine with a constant ``mu I``, so for
@@ -198,6 +198,8 @@ def _rescale(out, E, kappa, mu, ok, margin: float) -> None:
     r = rows[fix]
     out.Phi[r] *= sc[:, None, None]
     out.Y[r] *= sc[:, None, None]
+    if Gam is not None:
+        Gam[r] *= sc[:, None, None]
 
 
 def _paper_leaves_region(M2: np.ndarray, kappa, mu, settings: ISSSettings) -> np.ndarray:
@@ -459,7 +461,15 @@ def solve_iss_batch(
     if settings.formulation == "eliminated":
         out.Y = np.where(ok[:, None, None], Dpn @ np.nan_to_num(out.Phi) + Nul @ Gam, np.nan)
         out.G[:, :, n:] = G2
-    _rescale(out, E, kappa, mu, ok, settings.lmi_margin)
+    _rescale(
+        out,
+        E,
+        kappa,
+        mu,
+        ok,
+        settings.lmi_margin,
+        Gam if settings.formulation == "eliminated" else None,
+    )
     with np.errstate(all="ignore"):
         det_ok = ok & (np.abs(np.linalg.det(np.nan_to_num(out.Phi))) > 0)
         P = np.full((S, n, n), np.nan)
@@ -472,6 +482,12 @@ def solve_iss_batch(
     ok = det_ok
     out.P = P
     out.G[:, :, :n] = out.Y @ P  # G = [G1 G2], G1 = Y P (proof of Theorem 2)
+    if settings.formulation == "eliminated" and ok.any():
+        # the same G1 = Delta^+[:, :n] + N Gamma P without forming Y P: Delta^+[:, :n] Phi P
+        # carries cond(Phi) (1e6 for the 10-state chains) times the rounding of the large
+        # Delta^+ (cond(Delta) 1e7), which left Delta G1 = [I; 0] off by 1e-3 and let the
+        # refinement (refine_gains) move the closed loop out of eq. thm4
+        out.G[ok, :, :n] = Dpn[ok] + Nul[ok] @ (Gam[ok] @ P[ok])
     out.K = U @ out.G  # K = U [Y P, G2]
     ev = np.full((S, n), np.nan)
     if ok.any():
