@@ -340,33 +340,54 @@ def solve_reduced(
     range of ``M2`` (the unactuated directions). Same ``Phi`` feasible set and optimum, the
     eq. ``thm4`` block shrinks from n to k = n - rank(M2) and the ``(T - z) n`` coordinates of
     ``Gamma`` leave the problem; ``Gamma`` follows in closed form
-    (:func:`ddism_lab.design.iss_region.closed_form_gamma`).
+    (:func:`ddism_lab.design.iss_region.closed_form_gamma`). For ``max_alpha1`` the two lower
+    bounds ``Phi >= eps I`` and ``Phi >= (t / cond_cap) I`` are one block ``Phi >= s I`` with
+    the scalars ``s >= eps``, ``s >= t / cond_cap`` (the same set, one n x n block less).
     """
     n = M1.shape[0]
     k = Nn.shape[1]
-    st = _structure(n, 0, objective)
-    d, kphi = st["d"], st["kphi"]
-    A_rest, cones_rest = st["A"][d:], st["cones"][1:]
-    b_rest = np.zeros(A_rest.shape[0])
+    Eb = _bases(n)
+    kphi = Eb.shape[0]
+    sE = svec(Eb).T  # (d, kphi): svec(Phi) = sE phi
+    sI = svec(np.eye(n))
+    d = sE.shape[0]
     eps = float(lmi_margin)
-    b_rest[:d] = -eps * st["sI"]  # Phi - eps I
-    if objective == "max_alpha1":
-        A_rest = A_rest.copy()
-        A_rest[2 * d : 3 * d, st["t_col"]] = st["sI"] / float(cond_cap)
+    blocks_A, blocks_b, cones = [], [], []
+    alpha = objective == "max_alpha1"
+    nv = kphi + (2 if alpha else 0)  # phi, then t and s
     if k:
-        Eb = st["Eb"]
         ME = M1[None] @ Eb + kappa * 0.5 * Eb  # (kphi, n, n): M1 E_j + kappa E_j / 2
         L = np.swapaxes(Nn, 0, 1)[None] @ (ME + np.swapaxes(ME, 1, 2)) @ Nn[None]
-        A_red = np.zeros((k * (k + 1) // 2, st["nv"]))
+        A_red = np.zeros((k * (k + 1) // 2, nv))
         A_red[:, :kphi] = svec(L).T
-        A = np.vstack([A_red, A_rest])
-        b = np.concatenate([-(float(mu) + eps) * svec(np.eye(k)), b_rest])
-        cones = [clarabel.PSDTriangleConeT(k), *cones_rest]
+        blocks_A.append(A_red)
+        blocks_b.append(-(float(mu) + eps) * svec(np.eye(k)))
+        cones.append(clarabel.PSDTriangleConeT(k))
+    if alpha:
+        t, sv = kphi, kphi + 1
+        A1 = np.zeros((d, nv))  # t I - Phi in PSD
+        A1[:, :kphi], A1[:, t] = sE, -sI
+        A2 = np.zeros((d, nv))  # Phi - s I in PSD
+        A2[:, :kphi], A2[:, sv] = -sE, sI
+        A3 = np.zeros((2, nv))  # s - eps >= 0, s - t / cap >= 0
+        A3[0, sv] = A3[1, sv] = -1.0
+        A3[1, t] = 1.0 / float(cond_cap)
+        blocks_A += [A1, A2, A3]
+        blocks_b += [np.zeros(d), np.zeros(d), np.array([-eps, 0.0])]
+        cones += [clarabel.PSDTriangleConeT(n), clarabel.PSDTriangleConeT(n)]
+        cones.append(clarabel.NonnegativeConeT(2))
+        q = np.zeros(nv)
+        q[t] = 1.0
     else:
-        A, b, cones = A_rest, b_rest, cones_rest
-    solver = clarabel.DefaultSolver(
-        st["P"], st["q"], sp.csc_matrix(A), b, cones, _settings(max_iter)
-    )
+        A1 = np.zeros((d, nv))  # Phi - eps I in PSD
+        A1[:, :kphi] = -sE
+        blocks_A.append(A1)
+        blocks_b.append(-eps * sI)
+        cones.append(clarabel.PSDTriangleConeT(n))
+        q = np.zeros(nv)
+    A, b = np.vstack(blocks_A), np.concatenate(blocks_b)
+    P = sp.csc_matrix((nv, nv))
+    solver = clarabel.DefaultSolver(P, q, sp.csc_matrix(A), b, cones, _settings(max_iter))
     sol = solver.solve()
     label = _LABELS.get(str(sol.status), str(sol.status).lower())
     if label not in ("optimal", "optimal_inaccurate"):
