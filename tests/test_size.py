@@ -128,3 +128,25 @@ def test_six_state_chain_certified_with_the_defaults():
     assert np.all(sc["lmi_max_eig"] < 0) and np.all(sc["phi_min_eig"] > 0)
     # usable gains: the data-based closed loop inside the LMI region of the run's step
     assert np.all(sc["euler_margin"] > 0)
+
+
+def test_rescale_restores_the_margin_and_keeps_the_gains():
+    """(Phi, Y) -> s (Phi, Y): eq. thm4 regains its margin, G1 = Y P (hence K) is unchanged."""
+    from types import SimpleNamespace
+
+    from ddism_lab.design.iss import _rescale
+
+    n, T = 3, 5
+    rng = np.random.default_rng(4)
+    E = rng.standard_normal((1, n, T))
+    Y = (np.linalg.pinv(E[0]) @ (-2.0 * np.eye(n)))[None]  # E Y = -2 I
+    Phi = np.eye(n)[None]
+    mu = np.array([3.0 + 1e-3])  # L = E Y + Y'E' + Phi + mu I = 1e-3 I: violated
+    out = SimpleNamespace(Phi=Phi.copy(), Y=Y.copy())
+    G1 = Y[0] @ np.linalg.inv(Phi[0])
+    _rescale(out, E, np.ones(1), mu, np.ones(1, bool), 1e-6)
+    EY = E[0] @ out.Y[0]
+    L = EY + EY.T + out.Phi[0] + mu[0] * np.eye(n)
+    assert np.linalg.eigvalsh(L)[-1] <= -1e-6
+    np.testing.assert_allclose(out.Y[0] @ np.linalg.inv(out.Phi[0]), G1, rtol=1e-12)
+    assert out.Phi[0, 0, 0] > 1.0  # alpha's shrink by 1 / s

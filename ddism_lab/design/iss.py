@@ -23,6 +23,17 @@ Two formulations are offered:
     equalities hold to the accuracy of a dense least-squares solve instead of the conic
     solver's tolerance amplified by ``cond(Delta)`` (see NUMERICS.md).
 
+At the size of bigger subsystems (issue 19; direct interface, ``n >= 4``, no ``gain_weight``)
+the eliminated problem's first solve drops ``Gamma`` too: by the elimination lemma eq. ``thm4``
+is solvable in ``Gamma`` iff its block on the unactuated directions (the complement of the range
+of ``E N``) is negative definite, so the SDP is solved in ``Phi`` alone
+(:func:`~ddism_lab.design.direct.solve_reduced`, same optimum) and ``Gamma`` follows in closed
+form (:func:`~ddism_lab.design.iss_region.closed_form_gamma`). Fully actuated data (rank
+``E N = n``) with the LMI region get that problem's optimum in closed form
+(:func:`~ddism_lab.design.iss_region.fully_actuated_optimum`). The returned point is rescaled,
+``(Phi, Y) -> s (Phi, Y)``, where the solver's tolerance left eq. ``thm4`` short of its margin
+(exact: the LMI is affine with the constant ``mu I``; ``K_i`` is unchanged).
+
 Two objectives: ``feasibility`` (as written) and ``max_alpha1`` (maximise ``lambda_min(P)``,
 i.e. minimise ``lambda_max(Phi)``, with ``lambda_max(Phi) <= cond_cap * lambda_min(Phi)``).
 Both keep a strict margin ``thm4 + lmi_margin I <= 0``. Problems are DPP: compiled once per
