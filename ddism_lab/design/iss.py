@@ -282,13 +282,15 @@ def solve_iss_batch(
         elif M2.shape[2] > 1 and not settings.gain_weight > 0:
             # only the row space of E N enters the LMIs (E N Gamma); directions of Gamma in its
             # numerical null space change neither eq. thm4 nor K = U Y P (E N = B U N), so the
-            # SDP keeps the numerically nonzero ones: its size no longer grows with T - z
+            # SDP keeps the min(n, T - z) right singular directions, those below _RANGE_TOL
+            # zeroed per row (inert: unit-scaled they would act as fake inputs): its size no
+            # longer grows with T - z, and each row's problem is its own whatever the shard
             # (not with gain_weight, whose block U N Gamma was tuned on all of N: measured,
             # one subsystem of tests/test_mixed.py then ends at |K_1| = 9e3 instead of 2e2)
             _, sv2, Vt2 = np.linalg.svd(M2, full_matrices=False)
-            keep = int((sv2 > _RANGE_TOL * sv2[:, :1]).sum(axis=1).max())
-            if keep < M2.shape[2]:
-                Vk = np.swapaxes(Vt2[:, :keep], 1, 2)
+            live = sv2 > _RANGE_TOL * sv2[:, :1]
+            if sv2.shape[1] < M2.shape[2] or not live.all():
+                Vk = np.swapaxes(Vt2, 1, 2) * live[:, None, :]
                 Nul, M2 = Nul @ Vk, M2 @ Vk
         # the retries (_usable_passes) use, if asked, a change of variables (same feasible
         # set): the particular solution of eq. thm3 with no input, U Y_0 = 0, i.e. Y_0 =
