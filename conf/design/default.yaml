@@ -1,7 +1,7 @@
 # Theorem 2 SDP + Algorithm 1
 kappa: 1.0                 # kappa_i > 0
 mu: 1.0                    # mu_i > 0
-formulation: eliminated    # eliminated | literal
+formulation: eliminated    # eliminated | literal (eliminated, direct interface, n >= 4: the SDP in Phi alone, Gamma in closed form; same optimum)
 objective: max_alpha1      # max_alpha1 | feasibility
 lmi_margin: 1.0e-6         # strict LMI margin eps
 cond_cap: 100.0            # cap on cond(Phi_i) for max_alpha1
