@@ -381,7 +381,7 @@ def solve_iss_batch(
     spectral = settings.formulation == "eliminated" and np.isfinite(omega)
     always = spectral and settings.spectral_rule == "always"
     skip = np.zeros(S, bool)
-    if spectral and not always and not gain and settings.objective == "max_alpha1":
+    if spectral and not gain and settings.objective == "max_alpha1":
         skip = _paper_leaves_region(M2, kappa, mu, settings)
     for r in range(0 if always else S):
         if skip[r]:

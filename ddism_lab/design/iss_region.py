@@ -269,8 +269,8 @@ def _usable_passes(
         out.status[r] = int(Status.CERTIFIED)
         out.solver_status[r] = "region:closed_form"
         resolved[r] = True
-    if always:
-        need = list(range(S))
+    if always:  # the region from the start (rows solved in closed form above excepted)
+        need = [r for r in range(S) if not (skip[r] and resolved[r])]
     first_failed = (out.status == int(Status.SDP_FAILED)) & (not always) & ~skip
     if not always:
         # the paper's SDP stalled (inaccurate): the region often conditions it, try it too
