@@ -213,7 +213,7 @@ def _rescale(out, E, kappa, mu, ok, margin: float, Gam=None) -> None:
         Gam[r] *= sc[:, None, None]
 
 
-def _paper_leaves_region(M2: np.ndarray, kappa, mu, settings: ISSSettings) -> np.ndarray:
+def _paper_leaves_region(M2: np.ndarray, kappa, mu, settings: ISSSettings, m: int) -> np.ndarray:
     """Rows whose paper SDP (``max_alpha1``) provably has no optimum inside the LMI region.
 
     Where ``E N`` has rank ``n`` (every direction actuated), eq. ``thm4`` holds for every
@@ -224,7 +224,7 @@ def _paper_leaves_region(M2: np.ndarray, kappa, mu, settings: ISSSettings) -> np
     directly (the paper's solve would be discarded).
     """
     S, n, r = M2.shape
-    if r < n:
+    if r < n or m < n:  # fewer inputs than states: a full-rank E N is the data's noise
         return np.zeros(S, bool)
     sv = np.linalg.svd(M2, compute_uv=False)
     full = sv[:, n - 1] > _RANGE_TOL * sv[:, 0]
@@ -339,7 +339,9 @@ def solve_iss_batch(
     reduced_solve = None
     if reduce:
         U2, s2, _ = np.linalg.svd(M2)
-        rk = (s2 > _RANGE_TOL * np.maximum(s2[:, :1], 1e-300)).sum(axis=1)
+        # E N = B U N has rank <= m_i: directions beyond the m dominant ones are the data's
+        # noise, never inputs (with noise-free data the threshold alone decides)
+        rk = np.minimum((s2 > _RANGE_TOL * np.maximum(s2[:, :1], 1e-300)).sum(axis=1), m)
 
         def reduced_solve(r: int, cap: float):
             status, Ph = solve_reduced(
@@ -355,7 +357,7 @@ def solve_iss_batch(
             if Ph is None:
                 return status, None, None
             Ph = 0.5 * (Ph + Ph.T)
-            g = closed_form_gamma(Ph, M1_re[r], M2[r], kappa[r], mu[r], settings.lmi_margin)
+            g = closed_form_gamma(Ph, M1_re[r], M2[r], kappa[r], mu[r], settings.lmi_margin, rank=m)
             return status, Ph, g
 
     if settings.interface == "direct" and not reduce:
@@ -382,7 +384,7 @@ def solve_iss_batch(
     always = spectral and settings.spectral_rule == "always"
     skip = np.zeros(S, bool)
     if spectral and not gain and settings.objective == "max_alpha1":
-        skip = _paper_leaves_region(M2, kappa, mu, settings)
+        skip = _paper_leaves_region(M2, kappa, mu, settings, m)
     for r in range(0 if always else S):
         if skip[r]:
             continue
@@ -425,7 +427,7 @@ def solve_iss_batch(
             # an almost-solved point: its Phi with the closed-form Gamma (elimination lemma)
             # is kept when eq. thm4 then holds to within what _rescale restores exactly
             Ph = 0.5 * (sol["Phi"] + sol["Phi"].T)
-            g = closed_form_gamma(Ph, M1_re[r], M2[r], kappa[r], mu[r], settings.lmi_margin)
+            g = closed_form_gamma(Ph, M1_re[r], M2[r], kappa[r], mu[r], settings.lmi_margin, rank=m)
             if g is not None and _lmi_max(Ph, g, M1_re[r], M2[r], kappa[r], mu[r]) < (
                 _RESCALE_MAX * mu[r]
             ):

@@ -137,7 +137,7 @@ def _closed_loop_modes(out, Gam, M1, M2, r) -> np.ndarray:
             return np.array([np.inf])
 
 
-def closed_form_gamma(Phi, M1, M2, kappa, mu, eps) -> np.ndarray | None:
+def closed_form_gamma(Phi, M1, M2, kappa, mu, eps, rank=None) -> np.ndarray | None:
     """A ``Gamma`` for the given ``Phi`` in closed form (elimination lemma), or None.
 
     With ``Q = M1 Phi + Phi M1' + kappa Phi + (mu + eps) I``, ``R`` an orthonormal basis of the
@@ -154,6 +154,8 @@ def closed_form_gamma(Phi, M1, M2, kappa, mu, eps) -> np.ndarray | None:
     if not (np.isfinite(s).all() and s[0] > 0):
         return None
     rk = int((s > 1e-9 * s[0]).sum())
+    if rank is not None:  # at most m_i inputs: further directions of E N are noise
+        rk = min(rk, int(rank))
     R, Nn = Uu[:, :rk], Uu[:, rk:]
     Q = M1 @ Phi
     Q = Q + Q.T + kappa * Phi + (mu + eps) * np.eye(n)
@@ -285,7 +287,9 @@ def _usable_passes(
             # the paper's optimum fixes Phi, not Gamma: the closed-form Gamma of the same Phi
             # (elimination lemma; input-free particular solution, so no skew part beyond the
             # open loop's) is a paper optimum too and often gives a slower loop
-            g = closed_form_gamma(out.Phi[r], M1_re[r], M2[r], kappa[r], mu[r], settings.lmi_margin)
+            g = closed_form_gamma(
+                out.Phi[r], M1_re[r], M2[r], kappa[r], mu[r], settings.lmi_margin, rank=m
+            )
             if g is not None:
                 gam_r = Gam[r].copy()
                 Gam[r] = g
