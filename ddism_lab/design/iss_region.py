@@ -3,7 +3,9 @@
 ``ISSSettings.spectral_rule`` (usable gains): where the data-based closed loop ``F_1 = E Y P``
 has modes outside the disk ``|lambda + w/2| <= w/2`` (``w = nu / h``), Theorem 2 is solved again
 with that LMI region (linear in ``Phi`` and ``Gamma``, so the certificate stays the paper's).
-Split out of :mod:`ddism_lab.design.iss`, which re-exports the public names.
+Before that second solve two closed forms are tried (issue 19): :func:`closed_form_gamma`, another
+``Gamma`` for the paper's optimal ``Phi`` (elimination lemma), and, for fully actuated data,
+:func:`fully_actuated_optimum`, the region problem's exact optimum. Split out of :mod:`ddism_lab.design.iss`, which re-exports the public names.
 """
 
 from __future__ import annotations
