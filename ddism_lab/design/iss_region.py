@@ -174,6 +174,15 @@ def fully_actuated_optimum(M1, M2, kappa, mu, eps, omega):
     (mu + eps) / (2 omega - kappa)``; ``Phi = t* I``, ``W = -omega Phi`` (every mode at
     ``-omega``, on the disk's edge; eq. ``thm4`` holds with its margin ``eps`` exactly, and
     ``cond(Phi) = 1``) attains it.
+
+    Examples
+    --------
+    >>> Phi, G = fully_actuated_optimum(np.zeros((2, 2)), np.eye(2), 1.0, 1.0, 0.0, 10.0)
+    >>> float(Phi[0, 0])  # (mu + eps) / (2 omega - kappa) = 1 / 19
+    0.05263157894736842
+    >>> np.round(G @ np.linalg.inv(Phi), 12)  # F_1 = (M1 Phi + M2 Gamma) Phi^-1 = -omega I
+    array([[-10.,   0.],
+           [  0., -10.]])
     """
     n = M1.shape[0]
     if not (np.isfinite(omega) and 2.0 * omega > kappa) or M2.shape[1] < n:
