@@ -34,3 +34,33 @@ def test_choose_kappa_is_max_min_with_mildest_gains():
 def test_choose_kappa_refuses_an_infeasible_curve():
     with pytest.raises(ValueError, match="no kappa"):
         choose_kappa(KappaCurve(np.array([1.0]), np.array([np.nan])), np.zeros(3))
+
+
+def test_tuning_with_a_dictionary_longer_than_data_T():
+    """z_i + m_i > data.T (4 states, 14 terms): the tuner samples round 0's T_min samples."""
+    from conftest import compose
+
+    from ddism_lab.pipeline import run
+
+    cfg = compose(
+        [
+            "experiment=smoke",
+            "topology.n_subsystems=4",
+            "topology.pattern=null",
+            "parallel=sequential",
+            "logger=none",
+            "sim.enabled=false",
+            "plant.f=['x2','x3','x4 + x1*x2','-x3 + x1**2 + x4**2']",
+            "plant.B=[[0.0,0.0],[0.0,0.0],[1.0,0.0],[0.0,1.0]]",
+            "plant.gamma=['0.5*sin(10*t)','0']",
+            "plant.gamma_bound=0.5",
+            "dictionary=polynomial",
+            "dictionary.degree=2",
+            "design.tune_kappa=true",
+            "design.tune_samples=2",
+        ]
+    )
+    res = run(cfg)
+    m = res.metrics
+    assert m["z"] == 14 and m["certified"]
+    assert m["tuning"]["kappa_min"] > 0
