@@ -367,9 +367,13 @@ def tune_kappa(network: Network, settings: RunSettings, *, n_samples: int = 8):
 
         ds = recorded_dataset(settings, network, idx)
     else:
-        ds = collect_trajectories(
-            plant, settings.data, idx, D, Dn, seed=settings.seed, round_=10**6
-        )
+        # round 0's samples (T_min = z_i + m_i from ceil(T_min / data.T) experiment pairs)
+        data_s, T0 = settings.data, settings.data.T
+        if settings.design.T_min > T0:
+            k = min(-(-settings.design.T_min // T0), settings.design.max_experiments)
+            T1 = dataclasses.replace(data_s, T=settings.design.T_min)
+            data_s = CollectionPlan(k, 1.0).apply(T1)
+        ds = collect_trajectories(plant, data_s, idx, D, Dn, seed=settings.seed, round_=10**6)
     curve = alpha1_curve(ds, network.dictionary, settings.design.iss, mu=settings.mu)
     rho = network.D_norm() ** 2 / settings.mu
     inflow = network.interconnection.out_sum(rho)

@@ -20,7 +20,7 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["svec", "solve_eliminated_direct"]
+__all__ = ["svec", "solve_eliminated_direct", "solve_reduced"]
 
 _SQRT2 = np.sqrt(2.0)
 
@@ -319,3 +319,82 @@ def solve_eliminated_direct(
         objective=objective,
     )
     return solve_assembled(A[0], b[0], M1.shape[0], M2.shape[1], objective, max_iter)
+
+
+def solve_reduced(
+    M1: np.ndarray,
+    Nn: np.ndarray,
+    *,
+    kappa: float,
+    mu: float,
+    lmi_margin: float,
+    cond_cap: float,
+    objective: str,
+    max_iter: int = 200,
+) -> tuple[str, np.ndarray | None]:
+    """The paper's SDP with ``Gamma`` eliminated; returns ``(status, Phi)``.
+
+    Elimination lemma: ``M1 Phi + Phi M1' + M2 Gamma + Gamma' M2' + kappa Phi + (mu + eps) I
+    < 0`` has a solution ``Gamma`` if and only if ``N' (M1 Phi + Phi M1' + kappa Phi) N +
+    (mu + eps) I < 0`` with ``N`` (``Nn``, n x k, orthonormal) spanning the complement of the
+    range of ``M2`` (the unactuated directions). Same ``Phi`` feasible set and optimum, the
+    eq. ``thm4`` block shrinks from n to k = n - rank(M2) and the ``(T - z) n`` coordinates of
+    ``Gamma`` leave the problem; ``Gamma`` follows in closed form
+    (:func:`ddism_lab.design.iss_region.closed_form_gamma`). For ``max_alpha1`` the two lower
+    bounds ``Phi >= eps I`` and ``Phi >= (t / cond_cap) I`` are one block ``Phi >= s I`` with
+    the scalars ``s >= eps``, ``s >= t / cond_cap`` (the same set, one n x n block less).
+    """
+    n = M1.shape[0]
+    k = Nn.shape[1]
+    Eb = _bases(n)
+    kphi = Eb.shape[0]
+    sE = svec(Eb).T  # (d, kphi): svec(Phi) = sE phi
+    sI = svec(np.eye(n))
+    d = sE.shape[0]
+    eps = float(lmi_margin)
+    blocks_A, blocks_b, cones = [], [], []
+    alpha = objective == "max_alpha1"
+    nv = kphi + (2 if alpha else 0)  # phi, then t and s
+    if k:
+        ME = M1[None] @ Eb + kappa * 0.5 * Eb  # (kphi, n, n): M1 E_j + kappa E_j / 2
+        L = np.swapaxes(Nn, 0, 1)[None] @ (ME + np.swapaxes(ME, 1, 2)) @ Nn[None]
+        A_red = np.zeros((k * (k + 1) // 2, nv))
+        A_red[:, :kphi] = svec(L).T
+        blocks_A.append(A_red)
+        blocks_b.append(-(float(mu) + eps) * svec(np.eye(k)))
+        cones.append(clarabel.PSDTriangleConeT(k))
+    if alpha:
+        t, sv = kphi, kphi + 1
+        A1 = np.zeros((d, nv))  # t I - Phi in PSD
+        A1[:, :kphi], A1[:, t] = sE, -sI
+        A2 = np.zeros((d, nv))  # Phi - s I in PSD
+        A2[:, :kphi], A2[:, sv] = -sE, sI
+        A3 = np.zeros((2, nv))  # s - eps >= 0, s - t / cap >= 0
+        A3[0, sv] = A3[1, sv] = -1.0
+        A3[1, t] = 1.0 / float(cond_cap)
+        blocks_A += [A1, A2, A3]
+        blocks_b += [np.zeros(d), np.zeros(d), np.array([-eps, 0.0])]
+        cones += [clarabel.PSDTriangleConeT(n), clarabel.PSDTriangleConeT(n)]
+        cones.append(clarabel.NonnegativeConeT(2))
+        q = np.zeros(nv)
+        q[t] = 1.0
+    else:
+        A1 = np.zeros((d, nv))  # Phi - eps I in PSD
+        A1[:, :kphi] = -sE
+        blocks_A.append(A1)
+        blocks_b.append(-eps * sI)
+        cones.append(clarabel.PSDTriangleConeT(n))
+        q = np.zeros(nv)
+    A, b = np.vstack(blocks_A), np.concatenate(blocks_b)
+    P = sp.csc_matrix((nv, nv))
+    solver = clarabel.DefaultSolver(P, q, sp.csc_matrix(A), b, cones, _settings(max_iter))
+    sol = solver.solve()
+    label = _LABELS.get(str(sol.status), str(sol.status).lower())
+    if label not in ("optimal", "optimal_inaccurate"):
+        return label, None
+    x = np.asarray(sol.x)
+    r_idx, c_idx, _ = _triu(n)
+    Phi = np.zeros((n, n))
+    Phi[r_idx, c_idx] = x[:kphi]
+    Phi[c_idx, r_idx] = x[:kphi]
+    return label, Phi

@@ -23,6 +23,17 @@ Two formulations are offered:
     equalities hold to the accuracy of a dense least-squares solve instead of the conic
     solver's tolerance amplified by ``cond(Delta)`` (see NUMERICS.md).
 
+At the size of bigger subsystems (issue 19; direct interface, ``n >= 4``, no ``gain_weight``)
+the eliminated problem's first solve drops ``Gamma`` too: by the elimination lemma eq. ``thm4``
+is solvable in ``Gamma`` iff its block on the unactuated directions (the complement of the range
+of ``E N``) is negative definite, so the SDP is solved in ``Phi`` alone
+(:func:`~ddism_lab.design.direct.solve_reduced`, same optimum) and ``Gamma`` follows in closed
+form (:func:`~ddism_lab.design.iss_region.closed_form_gamma`). Fully actuated data (rank
+``E N = n``) with the LMI region get that problem's optimum in closed form
+(:func:`~ddism_lab.design.iss_region.fully_actuated_optimum`). The returned point is rescaled,
+``(Phi, Y) -> s (Phi, Y)``, where the solver's tolerance left eq. ``thm4`` short of its margin
+(exact: the LMI is affine with the constant ``mu I``; ``K_i`` is unchanged).
+
 Two objectives: ``feasibility`` (as written) and ``max_alpha1`` (maximise ``lambda_min(P)``,
 i.e. minimise ``lambda_max(Phi)``, with ``lambda_max(Phi) <= cond_cap * lambda_min(Phi)``).
 Both keep a strict margin ``thm4 + lmi_margin I <= 0``. Problems are DPP: compiled once per
@@ -42,7 +53,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ddism_lab.design.direct import assemble_batch, solve_assembled
+from ddism_lab.design.direct import assemble_batch, solve_assembled, solve_reduced
 from ddism_lab.design.iss_data import (
     _row_rel,
     check_data,
@@ -56,6 +67,7 @@ from ddism_lab.design.iss_region import (
     _closed_loop_modes,
     _resolve,
     _usable_passes,
+    closed_form_gamma,
     in_region,
 )
 from ddism_lab.design.iss_settings import (
@@ -88,8 +100,18 @@ __all__ = [
     "in_region",
 ]
 
+#: relative singular-value threshold for the range of ``E N`` (the actuated directions)
+_RANGE_TOL = 1e-9
+#: from this many states on, the paper's SDP is solved with Gamma eliminated (direct
+#: interface): below it the full problem costs well under a millisecond
+_REDUCE_MIN_N = 4
 # the solver statuses (cvxpy's names; the direct interface reports the same strings)
 _OPTIMAL, _INFEASIBLE, _INFEASIBLE_INACCURATE = "optimal", "infeasible", "infeasible_inaccurate"
+_OPTIMAL_INACCURATE = "optimal_inaccurate"
+#: largest violation of eq. thm4 (relative to mu) that _rescale restores (the alpha's shrink by
+#: 1 / (1 - this) at most); the solver's tolerance is relative to the data's scale, which for
+#: ill-conditioned Lyapunov matrices (cond 1e6) reaches 1e-2 mu
+_RESCALE_MAX = 0.1
 #: names of :mod:`ddism_lab.design.iss_problem` importable from here, loaded on first use: the
 #: cvxpy form (and cvxpy's 0.8 s import) is needed only with ``design.interface=cvxpy``
 _LAZY = ("ISSProblem", "get_problem", "_CACHE")
@@ -147,6 +169,70 @@ def _nullspace_data(Delta: np.ndarray, E: np.ndarray, n: int):
     return Dpn, Nul, E @ Dpn, E @ Nul
 
 
+def _lmi_max(Phi, Gam, M1, M2, kappa, mu) -> float:
+    """``lambda_max`` of eq. ``thm4``'s ``W + W' + kappa Phi + mu I``, ``W = M1 Phi + M2 Gamma``."""
+    W = M1 @ Phi + M2 @ Gam
+    L = W + W.T + kappa * Phi + mu * np.eye(Phi.shape[0])
+    with np.errstate(all="ignore"):
+        try:
+            return float(np.linalg.eigvalsh(0.5 * (L + L.T))[-1])
+        except np.linalg.LinAlgError:
+            return float("inf")
+
+
+def _rescale(out, E, kappa, mu, ok, margin: float, Gam=None) -> None:
+    """Restore the LMI margin of eq. ``thm4`` lost to the solver's tolerance, exactly.
+
+    ``L(Phi, Y) = E Y + Y' E' + kappa Phi + mu I`` is affine with a constant ``mu I``, so for
+    ``s > 1`` ``L(s Phi, s Y) = s L(Phi, Y) - (s - 1) mu I`` (eq. ``thm3`` is linear and stays
+    exact). Where the returned point has ``lambda_max(L) = l > -margin`` (and ``l < 0.1 mu``,
+    :data:`_RESCALE_MAX`), ``s = (mu + margin) / (mu - l)`` gives ``lambda_max(L(s Phi, s Y)) <= -margin``. ``G_1 = Y P``
+    and hence ``K_i`` and the closed loop are unchanged; ``alpha1, alpha2`` scale by ``1 / s``
+    (``s - 1`` is of the order of the solver's tolerance). Verification still re-checks it.
+    """
+    rows = np.flatnonzero(ok)
+    if rows.size == 0:
+        return
+    Ph, Yr = out.Phi[rows], out.Y[rows]
+    EY = E[rows] @ Yr
+    n = Ph.shape[1]
+    L = EY + np.swapaxes(EY, 1, 2) + kappa[rows, None, None] * Ph
+    L = 0.5 * (L + np.swapaxes(L, 1, 2)) + mu[rows, None, None] * np.eye(n)
+    with np.errstate(all="ignore"):
+        lam = np.linalg.eigvalsh(L)[:, -1]
+    mr = mu[rows]
+    fix = np.isfinite(lam) & (lam > -margin) & (lam < _RESCALE_MAX * mr)
+    if not fix.any():
+        return
+    # a little above the exact factor: the re-check evaluates E Y in a different order
+    sc = (mr[fix] + 2.0 * margin) / (mr[fix] - lam[fix])
+    r = rows[fix]
+    out.Phi[r] *= sc[:, None, None]
+    out.Y[r] *= sc[:, None, None]
+    if Gam is not None:
+        Gam[r] *= sc[:, None, None]
+
+
+def _paper_leaves_region(M2: np.ndarray, kappa, mu, settings: ISSSettings, m: int) -> np.ndarray:
+    """Rows whose paper SDP (``max_alpha1``) provably has no optimum inside the LMI region.
+
+    Where ``E N`` has rank ``n`` (every direction actuated), eq. ``thm4`` holds for every
+    ``Phi`` with a suitable ``Gamma`` (elimination lemma), so the optimum of ``max_alpha1`` is
+    ``t* = eps`` (``Phi = eps I``). With ``Phi <= t* I`` eq. ``thm4`` gives ``tr F_1 <=
+    -n (kappa + (mu + eps) / t*) / 2``, so some mode has ``|lambda| >= (kappa + (mu + eps) /
+    eps) / 2``; beyond ``omega`` no optimum lies in the disk and the region's SDP is solved
+    directly (the paper's solve would be discarded).
+    """
+    S, n, r = M2.shape
+    if r < n or m < n:  # fewer inputs than states: a full-rank E N is the data's noise
+        return np.zeros(S, bool)
+    sv = np.linalg.svd(M2, compute_uv=False)
+    full = sv[:, n - 1] > _RANGE_TOL * sv[:, 0]
+    eps = settings.lmi_margin
+    bound = 0.5 * (np.asarray(kappa, float) + (np.asarray(mu, float) + eps) / eps)
+    return full & (bound > settings.omega * (1 + 1e-3))
+
+
 def solve_iss_batch(
     Delta: np.ndarray,
     E: np.ndarray,
@@ -193,6 +279,19 @@ def solve_iss_batch(
             _, _, Vt2 = np.linalg.svd(M2, full_matrices=False)
             Vm = np.swapaxes(Vt2[:, :m], 1, 2)  # (S, r, m)
             Nul, M2 = Nul @ Vm, M2 @ Vm
+        elif M2.shape[2] > 1 and not settings.gain_weight > 0:
+            # only the row space of E N enters the LMIs (E N Gamma); directions of Gamma in its
+            # numerical null space change neither eq. thm4 nor K = U Y P (E N = B U N), so the
+            # SDP keeps the min(n, T - z) right singular directions, those below _RANGE_TOL
+            # zeroed per row (inert: unit-scaled they would act as fake inputs): its size no
+            # longer grows with T - z, and each row's problem is its own whatever the shard
+            # (not with gain_weight, whose block U N Gamma was tuned on all of N: measured,
+            # one subsystem of tests/test_mixed.py then ends at |K_1| = 9e3 instead of 2e2)
+            _, sv2, Vt2 = np.linalg.svd(M2, full_matrices=False)
+            live = sv2 > _RANGE_TOL * sv2[:, :1]
+            if sv2.shape[1] < M2.shape[2] or not live.all():
+                Vk = np.swapaxes(Vt2, 1, 2) * live[:, None, :]
+                Nul, M2 = Nul @ Vk, M2 @ Vk
         # the retries (_usable_passes) use, if asked, a change of variables (same feasible
         # set): the particular solution of eq. thm3 with no input, U Y_0 = 0, i.e. Y_0 =
         # (I - N (U N)^+ U) Delta^+ [Phi; 0]. Then M1 = E Y_0 Phi^-1 is the open loop's linear
@@ -230,7 +329,38 @@ def solve_iss_batch(
         )
         return Q1 / gscale[:, None, None], Q2 / gscale[:, None, None]
 
-    if settings.interface == "direct":
+    # the paper's SDP with Gamma eliminated (direct interface, from n = _REDUCE_MIN_N on)
+    reduce = (
+        settings.interface == "direct"
+        and settings.formulation == "eliminated"
+        and not gain
+        and n >= _REDUCE_MIN_N
+    )
+    reduced_solve = None
+    if reduce:
+        U2, s2, _ = np.linalg.svd(M2)
+        # E N = B U N has rank <= m_i: directions beyond the m dominant ones are the data's
+        # noise, never inputs (with noise-free data the threshold alone decides)
+        rk = np.minimum((s2 > _RANGE_TOL * np.maximum(s2[:, :1], 1e-300)).sum(axis=1), m)
+
+        def reduced_solve(r: int, cap: float):
+            status, Ph = solve_reduced(
+                M1_re[r],
+                U2[r][:, rk[r] :],
+                kappa=kappa[r],
+                mu=mu[r],
+                lmi_margin=settings.lmi_margin,
+                cond_cap=cap,
+                objective=settings.objective,
+                max_iter=settings.max_iter,
+            )
+            if Ph is None:
+                return status, None, None
+            Ph = 0.5 * (Ph + Ph.T)
+            g = closed_form_gamma(Ph, M1_re[r], M2[r], kappa[r], mu[r], settings.lmi_margin, rank=m)
+            return status, Ph, g
+
+    if settings.interface == "direct" and not reduce:
         Q1 = Q2 = None
         if gain:
             Q1, Q2 = gain_blocks(Dpn)
@@ -247,16 +377,26 @@ def solve_iss_batch(
         )
     t_setup = (time.perf_counter() - t0) / S
     Gam = np.zeros((S, Nul.shape[2] if settings.formulation == "eliminated" else T - z, n))
+    resolved = np.zeros(S, bool)  # rows whose Gam is in the input-free parametrisation
+    cf_ok = settings.formulation == "eliminated" and not gain
     omega = settings.omega
     spectral = settings.formulation == "eliminated" and np.isfinite(omega)
     always = spectral and settings.spectral_rule == "always"
+    skip = np.zeros(S, bool)
+    if spectral and not gain and settings.objective == "max_alpha1":
+        skip = _paper_leaves_region(M2, kappa, mu, settings, m)
     for r in range(0 if always else S):
+        if skip[r]:
+            continue
         ts = time.perf_counter()
         try:
             if settings.formulation == "literal":
                 status, sol = prob.solve(
                     kappa=kappa[r], mu=mu[r], max_iter=settings.max_iter, Delta=Delta[r], E=E[r]
                 )
+            elif reduce:
+                status, Phi_r, Gam_r = reduced_solve(r, settings.cond_cap)
+                sol = {"Phi": Phi_r, "Gamma": Gam_r}
             elif settings.interface == "direct":
                 status, Phi_r, Gam_r = solve_assembled(
                     A_all[r],
@@ -283,17 +423,34 @@ def solve_iss_batch(
             out.status[r] = int(Status.SDP_INFEASIBLE)
             out.messages[r] = f"solver status {status}; {HINTS[Status.SDP_INFEASIBLE]}"
             continue
+        if status == _OPTIMAL_INACCURATE and sol["Phi"] is not None and cf_ok:
+            # an almost-solved point: its Phi with the closed-form Gamma (elimination lemma)
+            # is kept when eq. thm4 then holds to within what _rescale restores exactly
+            Ph = 0.5 * (sol["Phi"] + sol["Phi"].T)
+            g = closed_form_gamma(Ph, M1_re[r], M2[r], kappa[r], mu[r], settings.lmi_margin, rank=m)
+            if g is not None and _lmi_max(Ph, g, M1_re[r], M2[r], kappa[r], mu[r]) < (
+                _RESCALE_MAX * mu[r]
+            ):
+                out.Phi[r], Gam[r], resolved[r] = Ph, g, True
+                out.status[r] = int(Status.CERTIFIED)
+                out.solver_status[r] += "+gamma:closed_form"
+                continue
         if status != _OPTIMAL or sol["Phi"] is None:
             out.messages[r] = f"solver status {status}; {HINTS[Status.SDP_FAILED]}"
             continue
         out.Phi[r] = 0.5 * (sol["Phi"] + sol["Phi"].T)
         out.status[r] = int(Status.CERTIFIED)
-        if settings.formulation == "eliminated":
+        if reduce:
+            if sol["Gamma"] is None:
+                out.status[r] = int(Status.SDP_FAILED)
+                out.messages[r] = "no closed-form Gamma; " + HINTS[Status.SDP_FAILED]
+                continue
+            Gam[r], resolved[r] = sol["Gamma"], True  # M1_re parametrisation, unscaled
+        elif settings.formulation == "eliminated":
             Gam[r] = sol["Gamma"] / nscale[r][:, None]
         else:
             out.Y[r], out.G[r, :, n:] = sol["Y"], sol["G2"]
     if settings.formulation == "eliminated":
-        resolved = np.zeros(S, bool)
         _usable_passes(
             out,
             Gam,
@@ -308,6 +465,8 @@ def solve_iss_batch(
             m=m,
             Q=gain_blocks(Dpn_re) if gain else None,
             always=always,
+            skip=skip,
+            reduced_solve=reduced_solve,
             M1_re=M1_re,
             resolved=resolved,
         )
@@ -317,6 +476,15 @@ def solve_iss_batch(
     if settings.formulation == "eliminated":
         out.Y = np.where(ok[:, None, None], Dpn @ np.nan_to_num(out.Phi) + Nul @ Gam, np.nan)
         out.G[:, :, n:] = G2
+    _rescale(
+        out,
+        E,
+        kappa,
+        mu,
+        ok,
+        settings.lmi_margin,
+        Gam if settings.formulation == "eliminated" else None,
+    )
     with np.errstate(all="ignore"):
         det_ok = ok & (np.abs(np.linalg.det(np.nan_to_num(out.Phi))) > 0)
         P = np.full((S, n, n), np.nan)
@@ -329,6 +497,12 @@ def solve_iss_batch(
     ok = det_ok
     out.P = P
     out.G[:, :, :n] = out.Y @ P  # G = [G1 G2], G1 = Y P (proof of Theorem 2)
+    if settings.formulation == "eliminated" and ok.any():
+        # the same G1 = Delta^+[:, :n] + N Gamma P without forming Y P: Delta^+[:, :n] Phi P
+        # carries cond(Phi) (1e6 for the 10-state chains) times the rounding of the large
+        # Delta^+ (cond(Delta) 1e7), which left Delta G1 = [I; 0] off by 1e-3 and let the
+        # refinement (refine_gains) move the closed loop out of eq. thm4
+        out.G[ok, :, :n] = Dpn[ok] + Nul[ok] @ (Gam[ok] @ P[ok])
     out.K = U @ out.G  # K = U [Y P, G2]
     ev = np.full((S, n), np.nan)
     if ok.any():

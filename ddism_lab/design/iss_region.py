@@ -3,7 +3,9 @@
 ``ISSSettings.spectral_rule`` (usable gains): where the data-based closed loop ``F_1 = E Y P``
 has modes outside the disk ``|lambda + w/2| <= w/2`` (``w = nu / h``), Theorem 2 is solved again
 with that LMI region (linear in ``Phi`` and ``Gamma``, so the certificate stays the paper's).
-Split out of :mod:`ddism_lab.design.iss`, which re-exports the public names.
+Before that second solve two closed forms are tried (issue 19): :func:`closed_form_gamma`, another
+``Gamma`` for the paper's optimal ``Phi`` (elimination lemma), and, for fully actuated data,
+:func:`fully_actuated_optimum`, the region problem's exact optimum. Split out of :mod:`ddism_lab.design.iss`, which re-exports the public names.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import numpy as np
 from ddism_lab.design.direct import assemble_batch, solve_assembled
 from ddism_lab.design.status import HINTS, Status
 
-__all__ = ["in_region", "CAP_RELAX"]
+__all__ = ["in_region", "CAP_RELAX", "closed_form_gamma", "fully_actuated_optimum"]
 
 
 def in_region(lam: np.ndarray, omega: float, rtol: float = 1e-3) -> np.ndarray:
@@ -34,7 +36,23 @@ def in_region(lam: np.ndarray, omega: float, rtol: float = 1e-3) -> np.ndarray:
 
 
 def _resolve(
-    rows, out, Gam, M1, M2s, nscale, kappa, mu, settings, *, n, m, Q, cond_cap, omega, resolved
+    rows,
+    out,
+    Gam,
+    M1,
+    M2s,
+    nscale,
+    kappa,
+    mu,
+    settings,
+    *,
+    n,
+    m,
+    Q,
+    cond_cap,
+    omega,
+    resolved,
+    reduced_solve=None,
 ):
     """Theorem 2 again for ``rows`` (cap ``cond_cap``, LMI region of ``omega`` if finite).
 
@@ -43,6 +61,8 @@ def _resolve(
     """
     gain = Q is not None
     disk = np.isfinite(omega)
+    if reduced_solve is not None and not disk and not gain:
+        return _resolve_reduced(rows, out, Gam, cond_cap, resolved, reduced_solve)
     A_d, b_d = assemble_batch(
         M1[rows],
         M2s[rows],
@@ -87,6 +107,28 @@ def _resolve(
     return np.asarray(left, dtype=np.int64), labels
 
 
+def _resolve_reduced(rows, out, Gam, cond_cap, resolved, reduced_solve):
+    """:func:`_resolve` without the region, with ``Gamma`` eliminated (``solve_reduced``)."""
+    left, labels = [], []
+    for r in rows:
+        ts = time.perf_counter()
+        try:
+            status, Phi_r, Gam_r = reduced_solve(int(r), cond_cap)
+        except (ValueError, ArithmeticError, RuntimeError) as exc:
+            status, Phi_r, Gam_r = f"solver error ({exc})", None, None
+        out.t_sdp[r] += time.perf_counter() - ts
+        out.solver_status[r] = f"{out.solver_status[r]}+cap={cond_cap:g}:{status}".lstrip("+")
+        if status in ("optimal", "optimal_inaccurate") and Gam_r is not None:
+            out.Phi[r], Gam[r] = Phi_r, Gam_r
+            out.status[r] = int(Status.CERTIFIED)
+            out.messages[r] = ""
+            resolved[r] = True
+        else:
+            left.append(r)
+            labels.append(status)
+    return np.asarray(left, dtype=np.int64), labels
+
+
 def _closed_loop_modes(out, Gam, M1, M2, r) -> np.ndarray:
     """Eigenvalues of the data-based ``F_1 = E Y P = (M1 Phi + M2 Gamma) Phi^-1``."""
     with np.errstate(all="ignore"):
@@ -97,12 +139,87 @@ def _closed_loop_modes(out, Gam, M1, M2, r) -> np.ndarray:
             return np.array([np.inf])
 
 
+def closed_form_gamma(Phi, M1, M2, kappa, mu, eps, rank=None) -> np.ndarray | None:
+    """A ``Gamma`` for the given ``Phi`` in closed form (elimination lemma), or None.
+
+    With ``Q = M1 Phi + Phi M1' + kappa Phi + (mu + eps) I``, ``R`` an orthonormal basis of the
+    range of ``M2 = E N`` and ``N_`` of its complement, ``Gamma = (R' M2)^+ X`` with ``X =
+    -(R' Q R / 2 + mu / 2 I) R' - R' Q N_ N_'`` makes eq. ``thm4`` (with its margin) read
+    ``blkdiag(-mu I, N_' Q N_)`` in the basis ``[R, N_]``: negative definite wherever the SDP's
+    own ``Gamma`` made it so (the unactuated block ``N_' Q N_`` does not depend on ``Gamma``),
+    with the smallest input the block structure allows (no extra damping beyond ``mu``).
+    """
+    n = Phi.shape[0]
+    if M2.shape[1] == 0:
+        return None
+    Uu, s, _ = np.linalg.svd(M2)
+    if not (np.isfinite(s).all() and s[0] > 0):
+        return None
+    rk = int((s > 1e-9 * s[0]).sum())
+    if rank is not None:  # at most m_i inputs: further directions of E N are noise
+        rk = min(rk, int(rank))
+    R, Nn = Uu[:, :rk], Uu[:, rk:]
+    Q = M1 @ Phi
+    Q = Q + Q.T + kappa * Phi + (mu + eps) * np.eye(n)
+    X = -(0.5 * (R.T @ Q @ R) + 0.5 * mu * np.eye(rk)) @ R.T - (R.T @ Q @ Nn) @ Nn.T
+    return np.linalg.pinv(R.T @ M2) @ X
+
+
+def fully_actuated_optimum(M1, M2, kappa, mu, eps, omega):
+    """The optimum of ``max_alpha1`` with the LMI region when ``E N`` has rank n, or None.
+
+    Every ``W = M1 Phi + M2 Gamma`` is then reachable (``Gamma = M2^+ (W - M1 Phi)``). Any
+    feasible point has a mode with ``Re lambda <= -(kappa + (mu + eps) / t) / 2`` (trace of eq.
+    ``thm4`` with ``Phi <= t I``) and the disk needs ``Re lambda >= -omega``, so ``t >= t* =
+    (mu + eps) / (2 omega - kappa)``; ``Phi = t* I``, ``W = -omega Phi`` (every mode at
+    ``-omega``, on the disk's edge; eq. ``thm4`` holds with its margin ``eps`` exactly, and
+    ``cond(Phi) = 1``) attains it.
+
+    Examples
+    --------
+    >>> Phi, G = fully_actuated_optimum(np.zeros((2, 2)), np.eye(2), 1.0, 1.0, 0.0, 10.0)
+    >>> float(Phi[0, 0])  # (mu + eps) / (2 omega - kappa) = 1 / 19
+    0.05263157894736842
+    >>> np.round(G @ np.linalg.inv(Phi), 12)  # F_1 = (M1 Phi + M2 Gamma) Phi^-1 = -omega I
+    array([[-10.,   0.],
+           [  0., -10.]])
+    """
+    n = M1.shape[0]
+    if not (np.isfinite(omega) and 2.0 * omega > kappa) or M2.shape[1] < n:
+        return None
+    t = max((mu + eps) / (2.0 * omega - kappa), eps)
+    Phi = t * np.eye(n)
+    G = np.linalg.pinv(M2) @ (-omega * Phi - M1 @ Phi)
+    if not np.isfinite(G).all() or np.abs(M2 @ G + M1 @ Phi + omega * Phi).max() > 1e-9 * (
+        omega * t
+    ):
+        return None  # not full row rank after all
+    return Phi, G
+
+
 #: factors on ``design.cond_cap`` tried where the capped SDP is infeasible (max_alpha1)
 CAP_RELAX = (1.0, 1e2, 1e4)
 
 
 def _usable_passes(
-    out, Gam, M1, M2, M2s, nscale, kappa, mu, settings, *, n, m, Q, always, M1_re, resolved
+    out,
+    Gam,
+    M1,
+    M2,
+    M2s,
+    nscale,
+    kappa,
+    mu,
+    settings,
+    *,
+    n,
+    m,
+    Q,
+    always,
+    M1_re,
+    resolved,
+    skip=None,
+    reduced_solve=None,
 ):
     """Beyond the paper's single solve: relax the cap on ``cond(Phi)``, then the LMI region.
 
@@ -121,11 +238,16 @@ def _usable_passes(
     omega = settings.omega
     spectral = np.isfinite(omega)
     S = out.status.shape[0]
+    # index of the first cap worth trying with the region: the region's feasible set lies
+    # inside the paper's, so a cap at which the paper's SDP is infeasible is infeasible with
+    # the region too (those solves are skipped)
+    start = np.zeros(S, np.int64)
     if not always:
         rows = np.flatnonzero(out.status == int(Status.SDP_INFEASIBLE))
-        for cap in caps[1:]:
+        for j, cap in enumerate(caps[1:], start=1):
             if rows.size == 0:
                 break
+            tried = rows
             rows, _ = _resolve(
                 rows,
                 out,
@@ -142,25 +264,61 @@ def _usable_passes(
                 cond_cap=cap,
                 omega=np.inf,
                 resolved=resolved,
+                reduced_solve=reduced_solve,
             )
+            start[np.setdiff1d(tried, rows)] = j
+        start[rows] = len(caps)  # infeasible at every cap: so is the region
     if not spectral:
         return
     fast = np.full(S, np.nan)
-    need = list(range(S)) if always else []
-    first_failed = (out.status == int(Status.SDP_FAILED)) & (not always)
+    skip = np.zeros(S, bool) if skip is None else skip
+    need = []
+    for r in np.flatnonzero(skip):
+        sol = fully_actuated_optimum(M1_re[r], M2[r], kappa[r], mu[r], settings.lmi_margin, omega)
+        if sol is None:
+            need.append(int(r))
+            continue
+        out.Phi[r], Gam[r] = sol
+        out.status[r] = int(Status.CERTIFIED)
+        out.solver_status[r] = "region:closed_form"
+        resolved[r] = True
+    if always:  # the region from the start (rows solved in closed form above excepted)
+        need = [r for r in range(S) if not (skip[r] and resolved[r])]
+    first_failed = (out.status == int(Status.SDP_FAILED)) & (not always) & ~skip
     if not always:
         # the paper's SDP stalled (inaccurate): the region often conditions it, try it too
         need += [int(r) for r in np.flatnonzero(first_failed)]
         for r in np.flatnonzero(out.status == int(Status.CERTIFIED)):
-            lam = _closed_loop_modes(out, Gam, M1, M2, r)
+            # Gam of a row re-solved above belongs to the input-free particular solution
+            M1r = M1_re if resolved[r] else M1
+            lam = _closed_loop_modes(out, Gam, M1r, M2, r)
             fast[r] = np.abs(lam).max()
-            if not in_region(lam, omega).all():
-                need.append(r)
-    rows = np.asarray(need, dtype=np.int64)
+            if in_region(lam, omega).all():
+                continue
+            # the paper's optimum fixes Phi, not Gamma: the closed-form Gamma of the same Phi
+            # (elimination lemma; input-free particular solution, so no skew part beyond the
+            # open loop's) is a paper optimum too and often gives a slower loop
+            g = closed_form_gamma(
+                out.Phi[r], M1_re[r], M2[r], kappa[r], mu[r], settings.lmi_margin, rank=m
+            )
+            if g is not None:
+                gam_r = Gam[r].copy()
+                Gam[r] = g
+                lam2 = _closed_loop_modes(out, Gam, M1_re, M2, r)
+                if np.all(np.isfinite(lam2)) and in_region(lam2, omega).all():
+                    out.solver_status[r] += "+gamma:closed_form"
+                    resolved[r] = True  # Y in the input-free parametrisation
+                    continue
+                Gam[r] = gam_r
+            need.append(r)
+    pending = np.asarray(need, dtype=np.int64)
+    rows = pending[:0]
     labels: list[str] = []
-    for cap in caps:
+    for j, cap in enumerate(caps):
+        # rows still unsolved plus those whose first feasible cap is this one
+        rows = np.concatenate([rows, pending[start[pending] == j]])
         if rows.size == 0:
-            return
+            continue
         rows, labels = _resolve(
             rows,
             out,
@@ -183,12 +341,20 @@ def _usable_passes(
             out.messages[r] += f" (and with the LMI region: {status})"
             continue
         out.status[r] = int(Status.GAIN_EXCESSIVE)
-        seen = (
-            f"the paper's SDP gives a data-based closed loop F_1 with modes outside the disk "
-            f"|lambda + w/2| <= w/2 (fastest |lambda|={fast[r]:.3g} rad/s)"
-            if np.isfinite(fast[r])
-            else "design.spectral_rule=always"
-        )
+        if np.isfinite(fast[r]):
+            seen = (
+                f"the paper's SDP gives a data-based closed loop F_1 with modes outside the "
+                f"disk |lambda + w/2| <= w/2 (fastest |lambda|={fast[r]:.3g} rad/s)"
+            )
+        elif skip[r]:
+            seen = (
+                "every direction is actuated (rank E N = n), so the paper's SDP has its "
+                "optimum at Phi = lmi_margin I, whose closed loop is faster than the disk "
+                "|lambda + w/2| <= w/2"
+            )
+        else:
+            seen = "design.spectral_rule=always"
+
         out.messages[r] = (
             f"{seen}, w = design.step_fraction / design.step = {settings.step_fraction:g} / "
             f"{settings.step:g} s = {omega:.4g} rad/s, and the SDP with that region is {status} "
