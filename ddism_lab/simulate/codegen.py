@@ -141,7 +141,7 @@ class _KernelSpec:
         return sum(3 * c.gg_stride for c in self.classes)
 
 
-_KERNEL_VERSION = "9"
+_KERNEL_VERSION = "10"
 
 
 class _Emitter:
@@ -622,7 +622,11 @@ def _gen_kernel(e: _Emitter, sp: _KernelSpec, name: str, *, rk4: bool) -> None:
             e("_X, _Xn = _Xn, _X", "_swapped = not _swapped")
         e("if _swapped:")
         with e.indent():
-            e("_X0[:, :] = _X[:, :]")
+            # an explicit loop: the slice assignment ``_X0[:, :] = _X[:, :]`` pulls in numba's
+            # broadcasting and shape-mismatch error machinery (about half of the cold compile)
+            e("for _i in range(_N):")
+            with e.indent():
+                e("for _a in range(_X.shape[1]):", "    _X0[_i, _a] = _X[_i, _a]")
         e("return _r")
 
 
