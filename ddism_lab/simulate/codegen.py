@@ -95,6 +95,14 @@ class _ClassSpec:
         """Offset in ``_gg`` of this class's values at RK stage ``stage`` (0, 1, 2)."""
         return str(self.gg_base + stage * self.gg_stride)
 
+    @property
+    def loops(self) -> bool:
+        """Whether the ``m x z`` row products are emitted as loops over a scratch copy of the
+        dictionary (and ``x' P x`` as a loop) rather than unrolled: unrolled code grows with
+        ``m z`` (1,360 products at n = m = 10, z = 68) and numba's type inference and LLVM
+        with it (78 s of compile); the loops add the same terms in the same order."""
+        return self.m * self.z > _UNROLL_MAX or self.n * self.n > _UNROLL_MAX
+
     def coupled(self, a: int) -> bool:
         """Whether state ``a`` receives coupling (always with a general matrix)."""
         return self.pattern is None or any(v != 0.0 for v in self.pattern[a])
@@ -141,7 +149,8 @@ class _KernelSpec:
         return sum(3 * c.gg_stride for c in self.classes)
 
 
-_KERNEL_VERSION = "10"
+_KERNEL_VERSION = "11"
+_UNROLL_MAX = 32  # largest m z (and n^2) whose products are unrolled (the paper's: 9 and 4)
 
 
 class _Emitter:
@@ -243,6 +252,10 @@ def _gen_derivative(e: _Emitter, sp: _ClassSpec) -> None:
     """``x' = f(x) + B (u + gamma) + D w`` (zero coefficients skipped, left to right)."""
     n, m = sp.n, sp.m
     ug = [f"(_u{c} + _g{c})" for c in range(m)]
+    if m > 1 and sum(v != 0.0 for row in sp.B for v in row) > m:  # shared by several rows
+        for c in range(m):
+            e(f"_ug{c} = _u{c} + _g{c}")
+        ug = [f"_ug{c}" for c in range(m)]
     for a in range(n):
         parts = [f"_f{a}"]
         bterm = _lin(sp.B[a], ug)
@@ -262,14 +275,30 @@ def _gen_controller(e: _Emitter, sp: _ClassSpec) -> None:
     n, m, z = sp.n, sp.m, sp.z
     lay = sp.layout
     zs = [f"_z{k}" for k in range(z)]
-    for c in range(m):
-        e(f"_u{c} = " + " + ".join(f"_PR[_i, {lay['K'] + c * z + k}] * {zs[k]}" for k in range(z)))
+    if sp.loops:
+        for k in range(z):
+            e(f"_Zs[{k}] = _z{k}")
+        _gen_row_products(e, lay["K"], z, m)
+        for c in range(m):
+            e(f"_u{c} = _Ws[{c}]")
+    else:
+        for c in range(m):
+            terms = (f"_PR[_i, {lay['K'] + c * z + k}] * {zs[k]}" for k in range(z))
+            e(f"_u{c} = " + " + ".join(terms))
     e("if _ism:")
     with e.indent():
+        if sp.loops:
+            _gen_row_products(e, lay["CF"], z, m)
+            for a in range(n):
+                e(f"_Ds[{a}] = _dw{a}")
+            _gen_row_products(e, lay["C"], n, m, "_Ds", "_Vs")
         for c in range(m):
             # eq. transient_new: zeta' = -C (F Z(x) + D w)
-            cf = " + ".join(f"_PR[_i, {lay['CF'] + c * z + k}] * {zs[k]}" for k in range(z))
-            cd = " + ".join(f"_PR[_i, {lay['C'] + c * n + a}] * _dw{a}" for a in range(n))
+            if sp.loops:
+                cf, cd = f"_Ws[{c}]", f"_Vs[{c}]"
+            else:
+                cf = " + ".join(f"_PR[_i, {lay['CF'] + c * z + k}] * {zs[k]}" for k in range(z))
+                cd = " + ".join(f"_PR[_i, {lay['C'] + c * n + a}] * _dw{a}" for a in range(n))
             e(f"_us{c} = _u{c}", f"_zd{c} = ({cf}) + ({cd})")
         _gen_sigma(e, sp)
         _gen_ism_law(e, sp)
@@ -287,6 +316,18 @@ def _gen_controller(e: _Emitter, sp: _ClassSpec) -> None:
             e(f"_U[_i, {c}] = _u{c}")
 
 
+def _gen_row_products(
+    e: _Emitter, off: int, z: int, m: int, src: str = "_Zs", dst: str = "_Ws"
+) -> None:
+    """``dst[c] = sum_k _PR[_i, off + c z + k] src[k]`` as loops, added left to right (the
+    order of the unrolled sums, so both give the same numbers)."""
+    e("for _cc in range(" + str(m) + "):")
+    with e.indent():
+        e(f"_o = {off} + _cc * {z}", f"_a = _PR[_i, _o] * {src}[0]")
+        e(f"for _kk in range(1, {z}):", f"    _a += _PR[_i, _o + _kk] * {src}[_kk]")
+        e(f"{dst}[_cc] = _a")
+
+
 def _gen_mismatch(e: _Emitter, sp: _ClassSpec) -> None:
     """The sliding mismatch ``_pmd = max |C (f(x) + B u* + D w) - C (F Z(x_k) + D w_k)|^2``.
 
@@ -299,17 +340,33 @@ def _gen_mismatch(e: _Emitter, sp: _ClassSpec) -> None:
     n, m = sp.n, sp.m
     lay = sp.layout
     us = [f"_us{c}" for c in range(m)]
+    drifts = []
+    for a in range(n):
+        drift = [f"_f{a}"]
+        bu = _lin(sp.B[a], us)
+        if bu != "0.0":
+            drift.append(bu)
+        if sp.coupled(a):
+            drift.append(f"_dw{a}")
+        drifts.append(f"({' + '.join(drift)})")
+    if m > 1:  # each row's drift once, not once per input
+        for a in range(n):
+            e(f"_mf{a} = {drifts[a]}")
+        drifts = [f"_mf{a}" for a in range(n)]
+    if sp.loops:
+        for a in range(n):
+            e(f"_Ds[{a}] = {drifts[a]}")
+        _gen_row_products(e, lay["C"], n, m, "_Ds", "_Vs")
+        e("_a = (_Vs[0] - _zd0) * (_Vs[0] - _zd0)")
+        for c in range(1, m):
+            e(f"_a += (_Vs[{c}] - _zd{c}) * (_Vs[{c}] - _zd{c})")
+        e("_pmd = max(_pmd, _a)")
+        return
     terms = []
     for c in range(m):
         parts = []
         for a in range(n):
-            drift = [f"_f{a}"]
-            bu = _lin(sp.B[a], us)
-            if bu != "0.0":
-                drift.append(bu)
-            if sp.coupled(a):
-                drift.append(f"_dw{a}")
-            parts.append(f"_PR[_i, {lay['C'] + c * n + a}] * ({' + '.join(drift)})")
+            parts.append(f"_PR[_i, {lay['C'] + c * n + a}] * {drifts[a]}")
         e(f"_dl{c} = " + " + ".join(parts) + f" - _zd{c}")
         terms.append(f"_dl{c} * _dl{c}")
     e("_pmd = max(_pmd, " + " + ".join(terms) + ")")
@@ -324,8 +381,13 @@ def _gen_sigma(e: _Emitter, sp: _ClassSpec, *, between: bool = False) -> None:
     """
     n, m = sp.n, sp.m
     lay = sp.layout
+    if sp.loops:
+        _gen_row_products(e, lay["C"], n, m, "_Xs", "_Vs")
     for c in range(m):
-        cx = " + ".join(f"_PR[_i, {lay['C'] + c * n + a}] * x{a + 1}" for a in range(n))
+        if sp.loops:
+            cx = f"_Vs[{c}]"
+        else:
+            cx = " + ".join(f"_PR[_i, {lay['C'] + c * n + a}] * x{a + 1}" for a in range(n))
         if between:
             e(f"_s{c} = {cx} + (_Zeta[_i, {c}] + _lag * _Zd[_i, {c}])")
         else:
@@ -372,6 +434,9 @@ def _gen_stage1_class(e: _Emitter, sp: _ClassSpec, coupling: str, *, rk4: bool) 
     n, m = sp.n, sp.m
     _gen_class_chunks(e, sp)
     with e:
+        if sp.loops:  # per chunk, so private to a thread of the parallel kernel
+            e(f"_Zs = np.empty({sp.z})", f"_Xs = np.empty({sp.n})", f"_Ds = np.empty({sp.n})")
+            e(f"_Ws = np.empty({sp.m})", f"_Vs = np.empty({sp.m})")
         e(
             "_pms = 0.0",
             "_pu2 = 0.0",
@@ -386,6 +451,9 @@ def _gen_stage1_class(e: _Emitter, sp: _ClassSpec, coupling: str, *, rk4: bool) 
             _gen_coupling(e, sp, "_X", coupling)
             for a in range(n):
                 e(f"x{a + 1} = _X[_i, {a}]")
+            if sp.loops:
+                for a in range(n):
+                    e(f"_Xs[{a}] = x{a + 1}")
             e("t = _t")
             for c in range(m):
                 e(f"_s{c} = 0.0")
@@ -424,11 +492,17 @@ def _gen_stage1_class(e: _Emitter, sp: _ClassSpec, coupling: str, *, rk4: bool) 
             e("if _is_rec:")
             with e.indent():
                 e("_pmg = max(_pmg, " + " + ".join(f"_g{c} * _g{c}" for c in range(m)) + ")")
-                terms = []
-                for a in range(n):
-                    for b in range(n):
-                        terms.append(f"_P[_i, {a * n + b}] * x{a + 1} * x{b + 1}")
-                e("_pv += " + " + ".join(terms))
+                if sp.loops:
+                    e("_a = _P[_i, 0] * x1 * x1")
+                    e(f"for _kk in range(1, {n * n}):")
+                    e(f"    _a += _P[_i, _kk] * _Xs[_kk // {n}] * _Xs[_kk % {n}]")
+                    e("_pv += _a")
+                else:
+                    terms = []
+                    for a in range(n):
+                        for b in range(n):
+                            terms.append(f"_P[_i, {a * n + b}] * x{a + 1} * x{b + 1}")
+                    e("_pv += " + " + ".join(terms))
                 for a in range(n):
                     e(f"_q = abs(x{a + 1})", "if _q > _pmx:", "    _pmx = _q")
                 e("_slot = _rep_slot[_i]")
