@@ -178,7 +178,10 @@ def main() -> None:
     ap.add_argument("--N", type=int, default=10, help="subsystems per case")
     ap.add_argument("--families", nargs="+", default=["chain", "oscillators", "random"])
     ap.add_argument("--naive", type=int, default=3, help="subsystems of the naive baseline")
+    ap.add_argument("--sim", action="store_true", help="only the simulation kernel's compile/rate")
     args = ap.parse_args()
+    if args.sim:
+        return sim_sizes(args.sizes, args.families)
     logging.getLogger("ddism_lab").setLevel(logging.ERROR)
     print(
         f"{'family':12s} {'n':>3s} {'m':>3s} {'z':>3s} {'T':>4s} {'cert':>5s} {'first':>6s} "
@@ -200,6 +203,65 @@ def main() -> None:
             print(
                 f"{'naive cvxpy':12s} {n:3d} {'':3s} {b['z']:3d} {'':4s} {b['naive_ok']:5.0%} "
                 f"{'':6s} {'':6s} {b['naive_ms']:8.2f}",
+                flush=True,
+            )
+
+
+def sim_sizes(sizes, families, *, n_design: int = 4, N: int = 200, horizon: float = 0.2) -> None:
+    """The simulation kernel at the design sizes (issue 19 item 4): per family and n, design a
+    ring of ``n_design``, tile its controllers over a ring of ``N``, compile the fused kernel on
+    an empty cache (its own temporary numba and kernel cache directories) and simulate the ISM
+    scenario from [-1, 1] for ``horizon`` s; prints the compile seconds and the rate."""
+    import tempfile
+    import warnings
+    from pathlib import Path
+
+    import numba
+
+    from ddism_lab.design.algorithm import DesignBlock
+    from ddism_lab.network import Network
+    from ddism_lab.simulate import simulate
+    from ddism_lab.topology import ring
+
+    fresh = tempfile.mkdtemp(prefix="ddism_bench_size_sim_")
+    numba.config.CACHE_DIR = os.path.join(fresh, "numba")  # read when a kernel module loads
+    os.environ["DDISM_LAB_KERNEL_CACHE"] = os.path.join(fresh, "kernels")
+    print(
+        f"\nsimulation kernel (ring of {n_design} designed, tiled to N={N}; ISM from [-1, 1], "
+        f"{horizon} s at dt=1e-4, Euler, 1 thread; cold compile on an empty cache):"
+    )
+    print(
+        f"{'family':12s} {'n':>3s} {'m':>3s} {'z':>3s} {'lines':>6s} {'compile s':>9s} "
+        f"{'steps/s':>9s} {'ns/step':>8s}  status"
+    )
+    for n in sizes:
+        for fam in families:
+            if fam == "oscillators" and n % 2:
+                continue
+            cfg = compose([
+                "experiment=smoke", f"topology.n_subsystems={n_design}", "topology.pattern=null",
+                "parallel=sequential", "logger=none", "sim.enabled=false",
+                *family(fam, n, seed=100 + n),
+            ])  # fmt: skip
+            res = run(cfg)
+            net0, b0 = res.network, res.block
+            net = Network(net0.plant, net0.dictionary, ring(N, 0.01), net0.pattern)
+            reps = -(-N // len(b0))
+            m, z = net.plant.n_inputs, net.dictionary.n_features
+            block = DesignBlock.empty(np.arange(N), n, m, z)
+            for name in ("K", "F", "C", "P", "B_hat"):
+                getattr(block, name)[:] = np.tile(getattr(b0, name), (reps, 1, 1))[:N]
+            block.scalars["Theta"][:] = np.tile(b0.scalars["Theta"], reps)[:N]
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                r = simulate(net, block, scenario="ism", x0=1.0, horizon=horizon)
+            mt = r.metrics
+            kernels = Path(os.environ["DDISM_LAB_KERNEL_CACHE"]).glob("ddism_kernel_*.py")
+            lines = len(max(kernels, key=os.path.getmtime).read_text().splitlines())
+            rate = mt["subsystem_steps_per_s"]
+            print(
+                f"{fam:12s} {n:3d} {m:3d} {z:3d} {lines:6d} {mt['compile_s']:9.2f} "
+                f"{rate:9.3g} {1e9 / rate:8.0f}  {r.status}",
                 flush=True,
             )
 
