@@ -211,7 +211,8 @@ def sim_sizes(sizes, families, *, n_design: int = 4, N: int = 200, horizon: floa
     """The simulation kernel at the design sizes (issue 19 item 4): per family and n, design a
     ring of ``n_design``, tile its controllers over a ring of ``N``, compile the fused kernel on
     an empty cache (its own temporary numba and kernel cache directories) and simulate the ISM
-    scenario from [-1, 1] for ``horizon`` s; prints the compile seconds and the rate."""
+    scenario from [-1, 1] for ``horizon`` s; prints the compile seconds (wall and CPU: on a
+    shared machine the CPU seconds are the steadier figure) and the rate of a second run."""
     import tempfile
     import warnings
     from pathlib import Path
@@ -232,7 +233,7 @@ def sim_sizes(sizes, families, *, n_design: int = 4, N: int = 200, horizon: floa
     )
     print(
         f"{'family':12s} {'n':>3s} {'m':>3s} {'z':>3s} {'lines':>6s} {'compile s':>9s} "
-        f"{'steps/s':>9s} {'ns/step':>8s}  status"
+        f"{'CPU s':>6s} {'steps/s':>9s} {'ns/step':>8s}  status"
     )
     for n in sizes:
         for fam in families:
@@ -254,14 +255,17 @@ def sim_sizes(sizes, families, *, n_design: int = 4, N: int = 200, horizon: floa
             block.scalars["Theta"][:] = np.tile(b0.scalars["Theta"], reps)[:N]
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
+                cpu = time.process_time()  # the compile: a run of one step
+                first = simulate(net, block, scenario="ism", x0=1.0, horizon=1e-4)
+                cpu = time.process_time() - cpu
                 r = simulate(net, block, scenario="ism", x0=1.0, horizon=horizon)
             mt = r.metrics
             kernels = Path(os.environ["DDISM_LAB_KERNEL_CACHE"]).glob("ddism_kernel_*.py")
             lines = len(max(kernels, key=os.path.getmtime).read_text().splitlines())
             rate = mt["subsystem_steps_per_s"]
             print(
-                f"{fam:12s} {n:3d} {m:3d} {z:3d} {lines:6d} {mt['compile_s']:9.2f} "
-                f"{rate:9.3g} {1e9 / rate:8.0f}  {r.status}",
+                f"{fam:12s} {n:3d} {m:3d} {z:3d} {lines:6d} {first.metrics['compile_s']:9.2f} "
+                f"{cpu:6.2f} {rate:9.3g} {1e9 / rate:8.0f}  {r.status}",
                 flush=True,
             )
 

@@ -149,7 +149,10 @@ class _KernelSpec:
         return sum(3 * c.gg_stride for c in self.classes)
 
 
-_KERNEL_VERSION = "11"
+_KERNEL_VERSION = "12"
+# the rows of a chunk as unsigned indices: numba then drops the negative-index wraparound of
+# every array access in the fused loop (``_i`` is only ever an index)
+_ROWS = "for _i in range(np.uint64(_lo), np.uint64(_hi)):"
 _UNROLL_MAX = 32  # largest m z (and n^2) whose products are unrolled (the paper's: 9 and 4)
 
 
@@ -195,7 +198,7 @@ def _gen_coupling(e: _Emitter, sp: _ClassSpec, src: str, coupling: str) -> None:
     with e.indent():
         for a in range(n):
             e(f"_y{a} = 0.0")
-        e("for _e in range(_indptr[_i], _indptr[_i + 1]):")
+        e("for _e in range(_indptr[_i], _indptr[_i + _one]):")
         with e.indent():
             e("_j = _indices[_e]", "_w = _weights[_e]")
             for a in range(n):
@@ -266,7 +269,7 @@ def _gen_derivative(e: _Emitter, sp: _ClassSpec) -> None:
         e(f"_d{a} = " + " + ".join(parts))
 
 
-def _gen_controller(e: _Emitter, sp: _ClassSpec) -> None:
+def _gen_controller(e: _Emitter, sp: _ClassSpec, *, rk4: bool) -> None:
     """At a control instant: ``u* = K Z``, sigma, ``u^ISM`` and the ``zeta`` update.
 
     With the ISM it also keeps ``_us`` (``u*``) and ``_zd`` (``C (F Z + D w)``, the rate of
@@ -305,12 +308,14 @@ def _gen_controller(e: _Emitter, sp: _ClassSpec) -> None:
         e("if _commit:")
         with e.indent():
             for c in range(m):
-                e(
-                    f"_Zeta[_i, {c}] = _Zeta[_i, {c}] - _h * _zd{c}",
-                    f"_Zd[_i, {c}] = _zd{c}",
-                    f"_Us[_i, {c}] = _us{c}",
-                )
-    e("if _commit:")
+                e(f"_Zeta[_i, {c}] = _Zeta[_i, {c}] - _h * _zd{c}")
+            # held for the steps between two samples (none when every step samples)
+            e("if _held:")
+            with e.indent():
+                for c in range(m):
+                    e(f"_Zd[_i, {c}] = _zd{c}", f"_Us[_i, {c}] = _us{c}")
+    # the held input: read between samples and by RK4's later stages
+    e("if _commit:" if rk4 else "if _commit and _held:")
     with e.indent():
         for c in range(m):
             e(f"_U[_i, {c}] = _u{c}")
@@ -446,7 +451,7 @@ def _gen_stage1_class(e: _Emitter, sp: _ClassSpec, coupling: str, *, rk4: bool) 
             "_pmg = 0.0",
             "_pmd = 0.0",
         )
-        e("for _i in range(_lo, _hi):")
+        e(_ROWS)
         with e.indent():
             _gen_coupling(e, sp, "_X", coupling)
             for a in range(n):
@@ -460,7 +465,7 @@ def _gen_stage1_class(e: _Emitter, sp: _ClassSpec, coupling: str, *, rk4: bool) 
             e("if _is_ctrl:")
             with e.indent():
                 _gen_plant_block(e, sp, with_dict=True, tag="c")
-                _gen_controller(e, sp)
+                _gen_controller(e, sp, rk4=rk4)
             e("else:")
             with e.indent():
                 _gen_plant_block(e, sp, with_dict=False, tag="h")
@@ -535,7 +540,7 @@ def _gen_stage_class(
     n, m = sp.n, sp.m
     _gen_class_chunks(e, sp)
     with e:
-        e("for _i in range(_lo, _hi):")
+        e(_ROWS)
         with e.indent():
             _gen_coupling(e, sp, src, coupling)
             for a in range(n):
@@ -576,6 +581,8 @@ def _gen_kernel(e: _Emitter, sp: _KernelSpec, name: str, *, rk4: bool) -> None:
             "_hdt = 0.5 * _dt",
             "_dt6 = _dt / 6.0",
             "_swapped = False",
+            "_held = _control_every > 1",
+            "_one = np.uint64(1)",
             "_r = 0",
         )
         # class k owns rows _lo{k}.._hi{k} and the partial rows _pb{k}.._pb{k} + _nch{k}
