@@ -325,12 +325,13 @@ def _gen_row_products(
     e: _Emitter, off: int, z: int, m: int, src: str = "_Zs", dst: str = "_Ws"
 ) -> None:
     """``dst[c] = sum_k _PR[_i, off + c z + k] src[k]`` as loops, added left to right (the
-    order of the unrolled sums, so both give the same numbers)."""
-    e("for _cc in range(" + str(m) + "):")
+    order of the unrolled sums, so both give the same numbers). The inputs ``c`` are the inner
+    loop: their ``m`` sums are independent chains that the core overlaps."""
+    e(f"for _cc in range({m}):", f"    {dst}[_cc] = _PR[_i, {off} + _cc * {z}] * {src}[0]")
+    e(f"for _kk in range(1, {z}):")
     with e.indent():
-        e(f"_o = {off} + _cc * {z}", f"_a = _PR[_i, _o] * {src}[0]")
-        e(f"for _kk in range(1, {z}):", f"    _a += _PR[_i, _o + _kk] * {src}[_kk]")
-        e(f"{dst}[_cc] = _a")
+        e(f"_a = {src}[_kk]")
+        e(f"for _cc in range({m}):", f"    {dst}[_cc] += _PR[_i, {off} + _cc * {z} + _kk] * _a")
 
 
 def _gen_mismatch(e: _Emitter, sp: _ClassSpec) -> None:
