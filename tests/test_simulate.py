@@ -9,6 +9,7 @@ from __future__ import annotations
 import copy
 import functools
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -333,13 +334,8 @@ def test_generated_kernel_handles_any_config_plant_and_dictionary():
     assert "eval(" not in source and "exec(" not in source
 
 
-def test_kernel_loops_over_large_dictionaries_give_the_unrolled_numbers(monkeypatch):
-    """n = 4, m = 3 and the degree-2 dictionary (z = 14, m z = 42): the row products are loops
-    over a scratch copy (small generated code, short compile) that add the same terms in the
-    same order as the unrolled code, so both kernels give the same bits (and agree with
-    numpy); sampling every third step exercises sigma between samples."""
-    from ddism_lab.simulate import codegen
-
+def _quad4(N: int) -> tuple[Network, DesignBlock]:
+    """n = 4, m = 3 with the degree-2 dictionary (z = 14, m z = 42) and a synthetic design."""
     spec = PlantSpec(
         f=("x2", "x3 + x1*x2", "x4 - x3**2", "-x1 + x2*x4 + x4**2"),
         B=((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.3, 1.0, 0.0), (0.0, -0.5, 1.0)),
@@ -348,7 +344,7 @@ def test_kernel_loops_over_large_dictionaries_give_the_unrolled_numbers(monkeypa
         name="quad4",
     )
     dictionary = Dictionary.polynomial(4, 2)
-    N, n, m, z = 12, 4, 3, dictionary.n_features
+    n, m, z = 4, 3, dictionary.n_features
     rng = np.random.default_rng(2)
     block = DesignBlock.empty(np.arange(N), n, m, z)
     block.K[:] = 0.1 * rng.standard_normal((N, m, z))
@@ -357,17 +353,41 @@ def test_kernel_loops_over_large_dictionaries_give_the_unrolled_numbers(monkeypa
     block.B_hat[:] = np.asarray(spec.B)
     block.P[:] = np.eye(n) + 0.1
     block.scalars["Theta"][:] = 2.0
-    net = Network(spec, dictionary, ring(N, 0.05), np.eye(n))
-    assert codegen._ClassSpec.build(spec, dictionary, np.eye(n)).loops
+    return Network(spec, dictionary, ring(N, 0.05), np.eye(n)), block
+
+
+def test_kernel_loops_over_large_dictionaries_give_the_unrolled_numbers(monkeypatch):
+    """Above m z = 32 the row products are loops over a scratch copy (small generated code,
+    short compile) that add the same terms in the same order as the unrolled code, so both
+    kernels give the same bits (and agree with numpy); sampling every third step exercises
+    sigma between samples."""
+    from ddism_lab.simulate import codegen
+
+    net, block = _quad4(12)
+    eye = np.eye(4)
+    assert codegen._ClassSpec.build(net.plant, net.dictionary, eye).loops
     kw = dict(scenario="ism", x0=1.0, horizon=0.006, control_period=3e-4)
     looped, _ = _compare_engines(net, block, **kw)
     monkeypatch.setattr(codegen, "_UNROLL_MAX", 10**6)
-    assert not codegen._ClassSpec.build(spec, dictionary, np.eye(n)).loops
+    assert not codegen._ClassSpec.build(net.plant, net.dictionary, eye).loops
     unrolled = simulate(net, block, **kw)
     assert np.array_equal(looped.x_final, unrolled.x_final)
     assert np.array_equal(looped.zeta_final, unrolled.zeta_final)
     for key in ("V_final", "max_abs_sigma", "control_effort", "sliding_mismatch"):
         assert looped.metrics[key] == unrolled.metrics[key], key
+
+
+@pytest.mark.slow
+def test_parallel_looped_kernel_is_bitwise_identical():
+    """The looped kernel's scratch arrays stay private to each thread (12 chunks, 2 threads)."""
+    net, block = _quad4(3000)
+    kw = dict(scenario="ism", x0=1.0, horizon=0.005, control_period=3e-4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the synthetic design is stiff at this step
+        a = simulate(net, block, threads=1, **kw)
+        b = simulate(net, block, threads=2, **kw)
+    assert np.array_equal(a.x_final, b.x_final) and np.array_equal(a.zeta_final, b.zeta_final)
+    assert a.metrics["sliding_mismatch"] == b.metrics["sliding_mismatch"]
 
 
 @pytest.mark.slow
