@@ -41,10 +41,13 @@ __all__ = [
     "write_json_atomic",
     "write_config",
     "SIM_PENDING",
+    "SIM_RUNNING",
 ]
 
 #: ``metrics["sim"]`` between the design and the end of the simulation
 SIM_PENDING = {"status": "pending", "note": "the simulation has not finished"}
+#: ``metrics["sim"]`` while scenarios run, with the ``scenarios`` that have ended so far.
+SIM_RUNNING = {"status": "running", "note": "the simulation has not finished"}
 
 _RENAMED = {"kappa": "kappa_i", "mu": "mu_i"}
 

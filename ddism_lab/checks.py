@@ -40,7 +40,7 @@ import numpy as np
 
 from ddism_lab.equivalent import EquivalentSettings
 
-__all__ = ["CheckSettings", "posterior_checks", "clf_check"]
+__all__ = ["CheckSettings", "posterior_checks", "clf_check", "equivalent_check"]
 
 log = logging.getLogger("ddism_lab")
 
@@ -185,7 +185,14 @@ def clf_check(design: Any, box: float, *, n_samples: int, seed: int, chunk: int 
     return out
 
 
-def posterior_checks(design: Any, settings: Any, plain: Mapping, out_dir: Path | None) -> dict:
+def posterior_checks(
+    design: Any,
+    settings: Any,
+    plain: Mapping,
+    out_dir: Path | None,
+    *,
+    equivalent: dict | None = None,
+) -> dict:
     """Run the configured checks of a designed run; the pipeline's ``metrics["guarantees"]``.
 
     Parameters
@@ -198,10 +205,13 @@ def posterior_checks(design: Any, settings: Any, plain: Mapping, out_dir: Path |
         The plain config (its ``checks`` and ``sim`` groups).
     out_dir : Path or None
         Run directory (the equivalent-control figure goes to ``figures/``).
+    equivalent : dict, optional
+        The result of :func:`equivalent_check` when it already ran (the pipeline runs it in
+        a scenario worker while the scenarios run); None runs it here.
 
     Never raises on a failed check: a failure is reported (``ok: false`` or an ``error``).
     """
-    network, cert = design.network, design.certificate
+    cert = design.certificate
     cs = CheckSettings.from_config(plain.get("checks"))
     sim_cfg = plain.get("sim") or {}
     out: dict = {}
@@ -221,30 +231,49 @@ def posterior_checks(design: Any, settings: Any, plain: Mapping, out_dir: Path |
                 c["worst_margin"], c["worst_subsystem"],
             )  # fmt: skip
     if cs.equivalent.enabled:
-        if not sim_cfg.get("enabled", False):
-            out["equivalent"] = {"skipped": "sim.enabled is false"}
-        elif not cert.certified:
-            out["equivalent"] = {"skipped": "the network is not certified"}
-        elif network.n_classes != 1:
-            out["equivalent"] = {"skipped": "heterogeneous network: one class only for now"}
-        else:
-            t0 = time.perf_counter()
-            try:
-                from ddism_lab.equivalent import equivalent_control_run
+        out["equivalent"] = (
+            equivalent if equivalent is not None
+            else equivalent_check(design, settings, plain, out_dir)
+        )  # fmt: skip
+    return out
 
-                figs = out_dir if sim_cfg.get("figures", True) else None
-                out["equivalent"] = equivalent_control_run(
-                    network,
-                    design.block,
-                    sim_cfg,
-                    cs.equivalent,
-                    seed=settings.seed,
-                    kappa=float(cert.kappa),
-                    out_dir=figs,
-                    formats=tuple(sim_cfg.get("figure_formats") or ("png", "pdf")),
-                )
-            except Exception as exc:  # noqa: BLE001 - reported, the run's artefacts stay
-                log.warning("equivalent-control check failed: %s", exc)
-                out["equivalent"] = {"error": f"{type(exc).__name__}: {exc}"}
-            out["equivalent"]["wall_s"] = time.perf_counter() - t0
+
+def equivalent_check(design: Any, settings: Any, plain: Mapping, out_dir: Path | None) -> dict:
+    """The ``equivalent`` check of :func:`posterior_checks` alone (``checks.equivalent``).
+
+    A simulation of its own (it runs in any process: the arguments pickle). Returns the
+    result of :func:`~ddism_lab.equivalent.equivalent_control_run` with its ``wall_s``, a
+    ``skipped`` reason (checks off, simulator off, not certified, several classes) or an
+    ``error``; never raises.
+    """
+    network, cert = design.network, design.certificate
+    cs = CheckSettings.from_config(plain.get("checks"))
+    sim_cfg = plain.get("sim") or {}
+    if not cs.equivalent.enabled:
+        return {"skipped": "checks.equivalent is false"}
+    if not sim_cfg.get("enabled", False):
+        return {"skipped": "sim.enabled is false"}
+    if not cert.certified:
+        return {"skipped": "the network is not certified"}
+    if network.n_classes != 1:
+        return {"skipped": "heterogeneous network: one class only for now"}
+    t0 = time.perf_counter()
+    try:
+        from ddism_lab.equivalent import equivalent_control_run
+
+        figs = out_dir if sim_cfg.get("figures", True) else None
+        out = equivalent_control_run(
+            network,
+            design.block,
+            sim_cfg,
+            cs.equivalent,
+            seed=settings.seed,
+            kappa=float(cert.kappa),
+            out_dir=figs,
+            formats=tuple(sim_cfg.get("figure_formats") or ("png", "pdf")),
+        )
+    except Exception as exc:  # noqa: BLE001 - reported, the run's artefacts stay
+        log.warning("equivalent-control check failed: %s", exc)
+        out = {"error": f"{type(exc).__name__}: {exc}"}
+    out["wall_s"] = time.perf_counter() - t0
     return out

@@ -38,7 +38,15 @@ import numpy as np
 
 from ddism_lab.recorders.base import SimChunk
 
-__all__ = ["ChunkCollector", "Trajectory", "make_figures", "PAPER_STYLE"]
+__all__ = [
+    "ChunkCollector",
+    "Trajectory",
+    "make_figures",
+    "scenario_figures",
+    "lyapunov_figure",
+    "lyapunov_part",
+    "PAPER_STYLE",
+]
 
 PAPER_STYLE: dict[str, object] = {
     "font.family": "serif",
@@ -240,6 +248,70 @@ def _lyapunov_figure(trajs: Sequence[Trajectory], metrics: Mapping, network_name
     return fig
 
 
+def scenario_figures(
+    traj: Trajectory,
+    out_dir: str | Path,
+    *,
+    meta: Mapping | None = None,
+    network_name: str = "",
+    formats: Sequence[str] = ("png", "pdf"),
+    which: Sequence[str] = ("states", "sliding"),
+) -> list[Path]:
+    """Write one scenario's figures: ``<scenario>_states`` and (ISM) ``<scenario>_sliding``.
+
+    What :func:`make_figures` draws for that scenario, on its own (``which`` selects the
+    figures): a run draws a scenario's figures as soon as that scenario is done, in any
+    process (the arguments pickle).
+
+    Returns
+    -------
+    list of Path
+        The written files.
+    """
+    from matplotlib import rc_context
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = meta or {}
+    paths: list[Path] = []
+    with rc_context(PAPER_STYLE):
+        if "states" in which:
+            fig = _states_figure(traj, meta, network_name)
+            paths += _save(fig, out, f"{traj.scenario}_states", formats)
+        if "sliding" in which and meta.get("controller", "ism") == "ism" and np.any(traj.sigma):
+            fig = _sliding_figure(traj, meta, network_name)
+            paths += _save(fig, out, f"{traj.scenario}_sliding", formats)
+    return paths
+
+
+def lyapunov_figure(
+    trajs: Sequence[Trajectory],
+    out_dir: str | Path,
+    *,
+    metrics: Mapping[str, Mapping] | None = None,
+    network_name: str = "",
+    formats: Sequence[str] = ("png", "pdf"),
+) -> list[Path]:
+    """Write ``lyapunov``: ``V(x(t))`` of every scenario with the CLF bound (none if no
+    trajectory). Only ``t`` and the ``V`` aggregate of each trajectory are read."""
+    from matplotlib import rc_context
+
+    if not trajs:
+        return []
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with rc_context(PAPER_STYLE):
+        fig = _lyapunov_figure(trajs, metrics or {}, network_name)
+        return _save(fig, out, "lyapunov", formats)
+
+
+def lyapunov_part(traj: Trajectory) -> Trajectory:
+    """The part of ``traj`` the Lyapunov figure reads (``t`` and ``V``; small to send)."""
+    empty = np.zeros((traj.t.size, 0, 0))
+    V = {"V": traj.aggregates["V"]} if "V" in traj.aggregates else {}
+    return Trajectory(traj.scenario, traj.t, traj.step, traj.index, empty, empty, empty, V)
+
+
 def make_figures(
     collector: ChunkCollector,
     out_dir: str | Path,
@@ -267,10 +339,9 @@ def make_figures(
     Returns
     -------
     list of Path
-        The written files.
+        The written files: per scenario (:func:`scenario_figures`), then ``lyapunov``
+        (:func:`lyapunov_figure`).
     """
-    from matplotlib import rc_context
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     metrics = metrics or {}
@@ -279,19 +350,15 @@ def make_figures(
     from ddism_lab.progress import progress
 
     bar = progress(total=2 * len(trajs) + bool(trajs), desc="figures", unit="figure")
-    with rc_context(PAPER_STYLE), bar:
+    with bar:
         for traj in trajs:
             meta = metrics.get(traj.scenario, {})
-            paths += _save(
-                _states_figure(traj, meta, network_name), out, f"{traj.scenario}_states", formats
+            paths += scenario_figures(
+                traj, out, meta=meta, network_name=network_name, formats=formats
             )
-            bar.update(1)
-            if meta.get("controller", "ism") == "ism" and np.any(traj.sigma):
-                fig = _sliding_figure(traj, meta, network_name)
-                paths += _save(fig, out, f"{traj.scenario}_sliding", formats)
-            bar.update(1)
-        if trajs:
-            fig = _lyapunov_figure(trajs, metrics, network_name)
-            paths += _save(fig, out, "lyapunov", formats)
-            bar.update(1)
+            bar.update(2)
+        paths += lyapunov_figure(
+            trajs, out, metrics=metrics, network_name=network_name, formats=formats
+        )
+        bar.update(bool(trajs))
     return paths

@@ -4,18 +4,28 @@ One path for every network (one class or several): validate the config, build th
 design it (Algorithm 1 per class, Theorem 3 over all ``N``), write ``design.parquet`` and
 ``metrics.json`` (simulation pending), simulate and record, rewrite ``metrics.json``, mark the
 run ``COMPLETE``. A run killed at any point keeps what the finished stages wrote.
+
+With ``sim.n_jobs > 1`` the scenario workers start with the run: one compiles the simulation
+kernel while the design runs (the log says when and for how long), the scenarios start as the
+design ends, and as each one ends its metrics go into ``metrics.json`` (``sim.status``
+``running``) before a worker draws its figures; the first free worker runs the
+equivalent-control re-simulation of the checks meanwhile. The artefacts and their numbers are
+those of a run in one process.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from ddism_lab import __version__, recorded
 from ddism_lab.artefacts import (
+    SIM_RUNNING,
     design_metrics,
     design_table,
     network_summary,
@@ -135,16 +145,21 @@ def run(cfg: Any, out_dir: str | Path | None = None, *, mark_complete: bool = Tr
         log.info(msg)
 
     _start(out, plain)
-    design, memory = _design(network, settings, plain, log_fn)
-    metrics = design_metrics(design, settings, memory=memory)
-    recorded.finish(settings, design, out, metrics)  # data.parquet, data_request.csv
-    table = network_table(design)
-    _write_design(out, table, metrics)  # design.parquet, metrics.json (simulation pending)
-    metrics["sim"], draw = _simulate_and_record(design, settings, table, out, plain, log_fn=log_fn)
-    _write_metrics(out, metrics)  # the simulation's results (figures pending)
-    if draw is not None:
-        metrics["sim"]["figures"] = draw()
-    metrics["guarantees"] = _guarantees(design, settings, plain, out)
+    with _scenario_workers(network, settings) as pool:  # they compile the kernel meanwhile
+        design, memory = _design(network, settings, plain, log_fn)
+        _start_scenarios(pool, design, settings)  # they run while the design is written
+        metrics = design_metrics(design, settings, memory=memory)
+        recorded.finish(settings, design, out, metrics)  # data.parquet, data_request.csv
+        table = network_table(design)
+        _write_design(out, table, metrics)  # design.parquet, metrics.json (simulation pending)
+        work = _Background(pool, design, settings, plain, out, metrics)
+        metrics["sim"], draw = _simulate_and_record(
+            design, settings, table, out, plain, log_fn=log_fn, work=work
+        )
+        _write_metrics(out, metrics)  # the simulation's results (figures pending)
+        if draw is not None:
+            metrics["sim"]["figures"] = draw()
+        metrics["guarantees"] = _guarantees(design, settings, plain, out, work)
     _finish(out, metrics, mark_complete)  # metrics.json with the figures, COMPLETE
     return RunResult(metrics, design, out, lines)
 
@@ -185,11 +200,110 @@ def _write_design(out: Path | None, table: Any, metrics: dict) -> None:
     write_json_atomic(out / "metrics.json", metrics)
 
 
-def _guarantees(design: NetworkDesign, settings: RunSettings, plain: dict, out) -> dict:
-    """The a-posteriori checks of the certificate (the guarantees checked, not only simulated)."""
+def _guarantees(
+    design: NetworkDesign, settings: RunSettings, plain: dict, out, work: _Background
+) -> dict:
+    """The a-posteriori checks of the certificate (the guarantees checked, not only simulated);
+    the equivalent-control re-simulation has run beside the scenarios when it could."""
     from ddism_lab.checks import posterior_checks
 
-    return posterior_checks(design, settings, plain, out)
+    return posterior_checks(design, settings, plain, out, equivalent=work.equivalent_result())
+
+
+@contextlib.contextmanager
+def _scenario_workers(network: Network, settings: RunSettings) -> Iterator[Any]:
+    """The scenario worker processes, started now so that one of them compiles (or loads)
+    the simulation kernel while the design runs; None when the scenarios run in this
+    process (``sim.n_jobs = 1``), the simulator is off or the engine is numpy. Ended at the
+    end (idle by then) or on an error (whatever they do)."""
+    pool = None
+    try:
+        from ddism_lab.simulate.scenarios import ScenarioPool, scenario_workers
+        from ddism_lab.simulate.settings import SimSettings
+
+        sim = SimSettings.from_config(settings.sim)
+        n = scenario_workers(sim)
+        if n > 1 and sim.engine == "numba":
+            pool = ScenarioPool(network, sim, n, seed=settings.seed)
+    except Exception:  # noqa: BLE001 - a bad sim group is reported where it is used
+        pool = None
+    try:
+        yield pool
+    finally:
+        if pool is not None:
+            pool.close()
+
+
+def _sim_design(design: NetworkDesign, settings: RunSettings) -> tuple[Any, Any]:
+    """The block(s) and certificate the simulator takes."""
+    one = design.network.n_classes == 1
+    return (design.block if one else design.blocks), design.certificate
+
+
+def _ism_region(design: NetworkDesign, settings: RunSettings) -> float:
+    """The smallest ``ism.region`` of the classes (0: no screen, nothing to warn about)."""
+    regions = [(c.settings or settings).design.ism.region for c in design.network.classes]
+    return min([r for r in regions if r > 0], default=0.0)
+
+
+def _start_scenarios(pool: Any, design: NetworkDesign, settings: RunSettings) -> None:
+    """With scenario workers and a certified network: start the scenarios at once."""
+    if pool is None or not design.certificate.certified:
+        return
+    if not settings.sim.get("enabled", False):
+        return
+    pool.start(
+        design.network, *_sim_design(design, settings), settings.sim, seed=settings.seed,
+        ism_region=_ism_region(design, settings),
+    )  # fmt: skip
+
+
+class _Background:
+    """What the scenario workers do for the run besides the scenarios.
+
+    As each scenario ends its metrics go into ``metrics.json`` and its figures are drawn
+    by a free worker (so a figure on disk always has its scenario's metrics beside it); the
+    first free worker also runs the equivalent-control re-simulation of the checks. Without
+    workers (``pool`` None) nothing runs here: figures and checks run after the scenarios.
+    """
+
+    def __init__(self, pool, design, settings, plain, out, metrics) -> None:
+        self.pool, self.design, self.settings, self.plain = pool, design, settings, plain
+        self.out, self.metrics = out, metrics
+        self.done: dict[str, dict] = {}
+        self.figures: dict[str, Any] = {}  # figure stage -> future of its paths
+        self._equivalent: Any = None
+
+    def scenario_done(self, name: str, sm: dict, collector, sim, network_name: str) -> None:
+        """A scenario ended: record it, draw its figures, start the equivalent check."""
+        self.done[name] = sm
+        if self.out is not None:
+            self.metrics["sim"] = {**SIM_RUNNING, "scenarios": dict(self.done)}
+            write_json_atomic(self.out / "metrics.json", self.metrics)
+        if self.pool is None:
+            return
+        if collector is not None and name in collector.scenarios:
+            from ddism_lab.figures import scenario_figures
+
+            traj = collector.trajectory(name)
+            for which in ("states", "sliding"):  # two tasks: both workers draw at the end
+                self.figures[f"{name}_{which}"] = self.pool.submit(
+                    scenario_figures, traj, self.out / "figures", meta=sm, which=(which,),
+                    network_name=network_name, formats=sim.figure_formats,
+                )  # fmt: skip
+        from ddism_lab.checks import CheckSettings, equivalent_check
+
+        if (
+            self._equivalent is None
+            and CheckSettings.from_config(self.plain.get("checks")).equivalent.enabled
+        ):
+            self._equivalent = self.pool.submit(
+                equivalent_check, self.design, self.settings, self.plain, self.out
+            )
+
+    def equivalent_result(self) -> dict | None:
+        """The equivalent check's result when it ran in a worker, else None."""
+        return None if self._equivalent is None else self._equivalent.result()
 
 
 def _write_metrics(out: Path | None, metrics: dict) -> None:
@@ -205,7 +319,7 @@ def _finish(out: Path | None, metrics: dict, mark_complete: bool = True) -> None
         (out / "COMPLETE").write_text("ok\n")
 
 
-def _simulate_and_record(design, settings, table, out, plain, *, log_fn):
+def _simulate_and_record(design, settings, table, out, plain, *, log_fn, work):
     """Closed-loop scenarios (when ``sim.enabled``) streamed to the configured recorders.
 
     Recorders are always closed, also on error; with ``out_dir`` unset nothing is recorded.
@@ -238,7 +352,7 @@ def _simulate_and_record(design, settings, table, out, plain, *, log_fn):
             log_fn("simulation skipped: the network is not certified")
             return {"skipped": "the network is not certified; nothing to simulate"}, None
         t0 = time.perf_counter()
-        result, draw = _simulate(design, settings, out, rec)
+        result, draw = _simulate(design, settings, out, rec, work)
         result["wall_s"] = time.perf_counter() - t0
     for name, sm in result.get("scenarios", {}).items():
         log_fn(
@@ -249,43 +363,57 @@ def _simulate_and_record(design, settings, table, out, plain, *, log_fn):
     return result, draw
 
 
-def _simulate(design: NetworkDesign, settings: RunSettings, out, rec):
+def _simulate(design: NetworkDesign, settings: RunSettings, out, rec, work: _Background):
     """The fused kernel's scenarios (one block per class); figures from the streamed chunks.
 
-    Returns the ``metrics["sim"]`` entry and the figure stage (None without figures).
+    Returns the ``metrics["sim"]`` entry and the figure stage (None without figures): with
+    scenario workers each scenario's figures are being drawn since it ended and the stage
+    adds the Lyapunov figure; without, the stage draws them all.
     """
-    from ddism_lab.figures import ChunkCollector, make_figures
+    from ddism_lab.figures import ChunkCollector, lyapunov_figure, lyapunov_part, make_figures
     from ddism_lab.simulate import SimSettings, simulate_from_config
 
     sim = SimSettings.from_config(settings.sim)
     collector = ChunkCollector() if (out is not None and sim.figures) else None
     sinks = [rec] if collector is None else [rec, collector]
-    network, cert = design.network, design.certificate
-    regions = [(c.settings or settings).design.ism.region for c in network.classes]
-    screened = [r for r in regions if r > 0]  # 0: no screen, nothing to warn about
+    network = design.network
+    name = network.interconnection.name
     result = simulate_from_config(
         network,
-        design.block if network.n_classes == 1 else design.blocks,
-        cert,
+        *_sim_design(design, settings),
         settings.sim,
         seed=settings.seed,
         callbacks=sinks,
-        ism_region=min(screened, default=0.0),
+        ism_region=_ism_region(design, settings),
+        pool=work.pool,
+        on_scenario=lambda sc, sm: work.scenario_done(sc, sm, collector, sim, name),
     )
     if collector is None:
         return result, None
+    figures = Path(out) / "figures"
+    if work.pool is None:
 
-    def draw() -> list[str]:
-        paths = make_figures(
-            collector,
-            Path(out) / "figures",
-            metrics=result["scenarios"],
-            network_name=network.interconnection.name,
-            formats=sim.figure_formats,
-        )
-        return [str(p) for p in paths]
+        def draw() -> list[str]:
+            paths = make_figures(
+                collector, figures, metrics=result["scenarios"], network_name=name,
+                formats=sim.figure_formats,
+            )  # fmt: skip
+            return [str(p) for p in paths]
 
-    return result, draw
+        return result, draw
+    have = [s for s in result["scenarios"] if s in collector.scenarios]
+    trajs = [lyapunov_part(collector.trajectory(s)) for s in have]
+    work.figures["lyapunov"] = work.pool.submit(
+        lyapunov_figure, trajs, figures, metrics=result["scenarios"], network_name=name,
+        formats=sim.figure_formats,
+    )  # fmt: skip
+
+    def gather() -> list[str]:
+        order = [f"{s}_{w}" for s in result["scenarios"] for w in ("states", "sliding")]
+        order.append("lyapunov")
+        return [str(p) for k in order if k in work.figures for p in work.figures[k].result()]
+
+    return result, gather
 
 
 def failure_reason(result: RunResult) -> str | None:

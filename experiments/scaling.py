@@ -36,7 +36,9 @@ wall time, the kernel's subsystem-steps/s and the peak RSS above the RSS before 
 with empty numba / kernel / bytecode caches (``NUMBA_CACHE_DIR``, ``DDISM_LAB_KERNEL_CACHE`` and
 ``PYTHONPYCACHEPREFIX`` pointed at new temporary folders, so nothing shared is deleted), then
 once more warm, and reports both wall times and where the time went (the run log's timestamps
-of the design, the kernel compile and the scenarios).
+of the design, the kernel compile and the scenarios). The kernel compiles in a scenario worker
+while the design runs; "kernel compile after the design end" is the part of it that delays the
+scenarios. ``--cold-repeat K`` repeats the cold/warm pair K times (medians in the table).
 """
 
 from __future__ import annotations
@@ -60,7 +62,7 @@ SIZES = (1000, 3000, 10000, 30000, 100000)
 
 
 def sampled_job(
-    *overrides: str, env: dict | None = None, interval: float = 0.5
+    *overrides: str, env: dict | None = None, interval: float = 0.5, cwd: Path = REPO
 ) -> tuple[Job, dict]:
     """Run ``python -m ddism_lab overrides...`` and sample its RSS (with every descendant) and
     the load average from outside; returns the job and ``{peak_rss_mb, load_start, load_end}``."""
@@ -70,7 +72,7 @@ def sampled_job(
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     with tempfile.TemporaryFile("w+") as fo, tempfile.TemporaryFile("w+") as fe:
-        proc = subprocess.Popen(args, stdout=fo, stderr=fe, text=True, cwd=REPO, env=env)
+        proc = subprocess.Popen(args, stdout=fo, stderr=fe, text=True, cwd=cwd, env=env)
         peak = 0
         root = psutil.Process(proc.pid)
         while proc.poll() is None:
@@ -281,12 +283,17 @@ def cold_breakdown(run: Path, t_start: float, wall: float) -> dict:
     c0, c1 = stamp(r"compiling the simulation kernel"), stamp(r"compiled the simulation kernel")
     s_end = stamp(r"\bsim \S+: final")
     sc = (m.get("sim") or {}).get("scenarios") or {}
+    compiled = c0 is not None and c1 is not None
+    # the kernel is ready when the compile ends (or, warm, at the design's end); only the part
+    # of the compile after the design's end delays the scenarios
+    ready = max(design_end, c1) if compiled else design_end
     out = {
         "start-up and imports": job0,
         "design": tm["design_wall_s"],
-        "design end -> kernel": (c0 if c0 is not None else design_end) - design_end,
-        "kernel compile/load (parent)": (c1 - c0) if c0 is not None and c1 is not None else 0.0,
-        "scenarios (parallel processes)": (s_end - (c1 or design_end)) if s_end else None,
+        "design end -> kernel": max(0.0, c0 - design_end) if c0 is not None else 0.0,
+        "kernel compile": (c1 - c0) if compiled else 0.0,
+        "kernel compile after the design end": (c1 - max(c0, design_end)) if compiled else 0.0,
+        "scenarios (parallel processes)": (s_end - ready) if s_end else None,
         "longest scenario (inside its process)": max((v["wall_s"] for v in sc.values()), default=0),
         "figures and artefacts": done - (s_end or design_end),
         "exit after COMPLETE": wall - done,
@@ -294,29 +301,53 @@ def cold_breakdown(run: Path, t_start: float, wall: float) -> dict:
     return {k: (round(v, 1) if v is not None else None) for k, v in out.items()}
 
 
-def cold_study(out: Path, overrides: list[str]) -> pd.DataFrame:
-    """The default experiment, once with empty caches and once warm, with the log's timeline."""
+def cold_study(
+    out: Path, overrides: list[str], *, repeat: int = 1, against: Path | None = None
+) -> pd.DataFrame:
+    """The default experiment, once with empty caches and once warm, with the log's timeline.
+
+    ``repeat`` pairs (each with new empty caches); ``against`` another checkout of the project
+    (e.g. a worktree of main) run the same way, interleaved with this one (its rows are
+    labelled ``base``), so both are measured at the same load.
+    """
+    checkouts = [("this", REPO)] + ([("base", Path(against).resolve())] if against else [])
+    rows = []
+    for rep in range(repeat):
+        for who, root in checkouts if rep % 2 == 0 else checkouts[::-1]:
+            rows += _cold_pair(out / f"{who}{rep}", overrides, who, root)
+    df = pd.DataFrame(rows)
+    if repeat > 1 or against:
+        num = [c for c in df.columns if c not in ("checkout", "run", "kernel compiles (s)")]
+        med = df.groupby(["checkout", "run"], sort=False)[num].median().reset_index()
+        med.insert(2, "runs", df.groupby(["checkout", "run"], sort=False).size().values)
+        print("\nmedians:\n" + med.to_markdown(index=False, floatfmt=".4g"))
+    return df
+
+
+def _cold_pair(out: Path, overrides: list[str], who: str, root: Path) -> list[dict]:
     fresh = Path(tempfile.mkdtemp(prefix="ddism_cold_"))
     env = dict(os.environ)
     env.update(
         NUMBA_CACHE_DIR=str(fresh / "numba"),
         DDISM_LAB_KERNEL_CACHE=str(fresh / "kernels"),
         PYTHONPYCACHEPREFIX=str(fresh / "pyc"),
+        PYTHONPATH=str(root),
     )
     rows = []
     for label in ("cold", "warm"):
         run = out / label
         t_start = time.time()
-        job, outer = sampled_job(f"hydra.run.dir={run}", *overrides, env=env)
+        job, outer = sampled_job(f"hydra.run.dir={run}", *overrides, env=env, cwd=root)
         print(
-            f"[{job.wall_s:7.1f} s] {label}: {job.last_line} (peak RSS {outer['peak_rss_mb']:.0f}"
-            f" MB, load {outer['load_start']:.1f}->{outer['load_end']:.1f})",
+            f"[{job.wall_s:7.1f} s] {who} {label}: {job.last_line} (peak RSS"
+            f" {outer['peak_rss_mb']:.0f} MB, load {outer['load_start']:.1f}->"
+            f"{outer['load_end']:.1f})",
             flush=True,
         )
         timeline = _log_timeline(run / "ddism_lab.log", t_start)
         (out / f"{label}_timeline.txt").write_text("\n".join(timeline) + "\n")
         for ln in timeline:
-            if re.search(r"compil|design|scenario|simulat|wrote|written", ln, re.I):
+            if re.search(r"compil|design|scenario|simulat|wrote|written|kernel", ln, re.I):
                 print("   ", ln)
         try:
             parts = cold_breakdown(run, t_start, job.wall_s)
@@ -333,6 +364,7 @@ def cold_study(out: Path, overrides: list[str]) -> pd.DataFrame:
         ]
         rows.append(
             {
+                "checkout": who,
                 "run": label,
                 "wall (s)": job.wall_s,
                 "returncode": job.returncode,
@@ -343,7 +375,7 @@ def cold_study(out: Path, overrides: list[str]) -> pd.DataFrame:
                 **{f"{k} (s)": v for k, v in parts.items()},
             }
         )
-    return pd.DataFrame(rows)
+    return rows
 
 
 def _plot(df: pd.DataFrame, path: Path) -> bool:
@@ -384,6 +416,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sim-sizes", nargs="+", type=int, default=(10000, 100000))
     p.add_argument("--horizon", type=float, default=1.0, help="simulated seconds (--sim)")
     p.add_argument("--cold", action="store_true", help="first ddism-lab with empty caches")
+    p.add_argument("--cold-repeat", type=int, default=1, help="cold/warm pairs (--cold)")
+    p.add_argument(
+        "--cold-against",
+        type=Path,
+        default=None,
+        help="another checkout (e.g. a worktree of main) measured interleaved (--cold)",
+    )
     args = p.parse_args(argv)
     out = (args.out or output_root() / "scaling").resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -393,7 +432,7 @@ def main(argv: list[str] | None = None) -> int:
         df.to_csv(out / "scaling_sim.csv", index=False)
         print("\n" + df.to_markdown(index=False, floatfmt=".4g"))
     if args.cold:
-        df = cold_study(out / "cold", overrides)
+        df = cold_study(out / "cold", overrides, repeat=args.cold_repeat, against=args.cold_against)
         df.to_csv(out / "scaling_cold.csv", index=False)
         print("\n" + df.to_markdown(index=False, floatfmt=".4g"))
         ok = ok and bool((df["returncode"] == 0).all())

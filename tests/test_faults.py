@@ -435,3 +435,22 @@ def test_sweep_with_a_failing_job_goes_on_and_exits_with_its_code(tmp_path):
     assert p.returncode == Exit.CONFIG, err
     assert _check_folder(sweep / "0") == "complete"
     assert _check_folder(sweep / "1") == "failed"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
+def test_signal_with_scenario_workers(tmp_path, sig):
+    """sim.n_jobs=2: the scenario workers start with the run (one compiles the kernel while
+    the design runs); a signal at any point ends them all and marks the run as usual."""
+    delay = random.Random(f"workers{sig}").uniform(0.5, 4.0)
+    long = ["sim.n_jobs=2", "sim.scenarios.0.horizon=3000", "sim.scenarios.1.horizon=3000"]
+    run, code, err = _signal_run(tmp_path, sig, "sim", delay, long)
+    state = _check_folder(run, killed=sig == signal.SIGKILL)
+    if sig == signal.SIGKILL:
+        assert state == "incomplete" and code == -signal.SIGKILL
+    else:
+        assert code == Exit.INTERRUPTED, err
+        assert state == "failed"
+        lines = [ln for ln in err.splitlines() if ln.startswith("ddism-lab:")]
+        assert len(lines) == 1 and "interrupted" in lines[0], err
+        assert "Traceback" not in err, err

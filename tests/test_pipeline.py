@@ -132,6 +132,41 @@ def test_complete_run_lists_its_figures(tmp_path):
     assert res.metrics["sim"]["figures"] == m["sim"]["figures"]
 
 
+def test_scenario_workers_give_the_numbers_and_figures_of_one_process(tmp_path):
+    """sim.n_jobs=2 (workers started before the design, figures and the equivalent check in
+    them as each scenario ends) writes what sim.n_jobs=1 writes, in the same order."""
+    from ddism_lab.pipeline import run as run_pipeline
+    from ddism_lab.util import to_plain
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from conftest import compose
+
+    timing = {"wall_s", "compile_s", "subsystem_steps_per_s", "loop_s", "n_jobs"}
+
+    def strip(x):
+        if isinstance(x, dict):
+            return {k: strip(v) for k, v in x.items() if k not in timing}
+        if isinstance(x, list):
+            return [strip(v) for v in x]
+        return x.replace(str(out), "<run>") if isinstance(x, str) else x
+
+    got = {}
+    for n_jobs in (1, 2):
+        out = tmp_path / f"j{n_jobs}"
+        cfg = to_plain(compose(["experiment=smoke", f"sim.n_jobs={n_jobs}", "logger=none",
+                                "checks.equivalent=true", "checks.equivalent_horizon=0.2",
+                                "sim.representatives=2"]))  # fmt: skip
+        run_pipeline(cfg, out_dir=out)
+        m = _metrics(out)
+        assert m["sim"]["figures"] and all(Path(p).is_file() for p in m["sim"]["figures"])
+        assert all(Path(p).is_file() for p in m["guarantees"]["equivalent"]["figure"])
+        got[n_jobs] = strip({k: m[k] for k in ("sim", "guarantees")})
+    assert got[1] == got[2]
+    names = [Path(p).name for p in json.loads((tmp_path / "j2" / "metrics.json").read_text())
+             ["sim"]["figures"]]  # fmt: skip
+    assert names == ["iss_only_states.png", "ism_states.png", "ism_sliding.png", "lyapunov.png"]
+
+
 def test_every_per_subsystem_field_of_the_design_block_is_reported():
     """A field the designer adds (array or scalar) reaches design.parquet and the extremes."""
     import dataclasses

@@ -89,6 +89,8 @@ class _NumbaEngine:
         t0 = time.perf_counter()
         n, m = st.X.shape[1], st.U.shape[1]
         cache = self.module_path.parent / "__pycache__"
+        # numba's own cache folder (NUMBA_CACHE_DIR when it is set)
+        cache = Path(getattr(getattr(self.fn, "_cache", None), "_cache_path", cache))
         fresh = self.fn.signatures == [] and not any(
             cache.glob(f"{self.module_path.stem}._{self.name}_py-*.nbi")
         )

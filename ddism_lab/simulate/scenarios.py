@@ -1,8 +1,13 @@
 """The ``sim.scenarios`` of a designed network: the pipeline's entry point.
 
-Scenarios run one after another (``sim.n_jobs = 1``) or in worker processes; either way every
-chunk reaches the callbacks (the recorders, the figure collector, the progress display) while
-its scenario runs: the workers put each block's chunk on a queue that this process drains.
+Scenarios run one after another (``sim.n_jobs = 1``) or in worker processes
+(:class:`ScenarioPool`); either way every chunk reaches the callbacks (the recorders, the
+figure collector, the progress display) while its scenario runs: the workers put each block's
+chunk on a queue that this process drains. The pipeline starts the workers with the run, so
+that one of them compiles the kernel while the design runs (once: the others wait for it and
+load it from the on-disk cache) and the scenarios start as soon as the design ends; the
+workers then also draw each scenario's figures as it ends and run the equivalent-control
+check beside the scenarios.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from ddism_lab.simulate.loop import simulate
 from ddism_lab.simulate.progress import ScenarioProgress
 from ddism_lab.simulate.settings import ScenarioSettings, SimSettings
 
-__all__ = ["simulate_from_config"]
+__all__ = ["ScenarioPool", "scenario_workers", "simulate_from_config"]
 
 log = logging.getLogger("ddism_lab")
 
@@ -79,64 +84,372 @@ def _gamma_bound(network: Any) -> float:
     return float(network.plant.gamma_bound)
 
 
-def _worker(job: _Job, chunks: Any) -> dict:
-    """Worker side: run one scenario, sending every chunk to the parent as it is made."""
-    return job.run([chunks.put])
+# ------------------------------------------------------------------ the scenario workers
+# worker side: set by _pool_init in each worker process
+_CHUNKS: Any = None
+_COMPILED: Any = None
+_WANTED: Any = None  # set by the run when it needs the workers (the design has ended)
+_LOG_FILTER: dict[str, bool] = {"compile_only": False}
 
 
-def _compile_here(jobs: Sequence[_Job]) -> None:
-    """Compile the kernel in this process (one step of the first scenario) before the
-    workers start: they then load it from numba's on-disk cache instead of each compiling
-    it (every scenario of a run shares one kernel: the controller, the perturbation and the
-    initial box are run-time arguments)."""
-    job = jobs[0]
-    if job.settings.engine != "numba":
-        return
-    one_step = replace(job.scenario, horizon=job.settings.dt)
-    replace(job, scenario=one_step).run([])
+class _OnlyCompileLines(logging.Filter):
+    """While the stand-in run loads the kernel only the engine's compile lines go out."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not _LOG_FILTER["compile_only"] or "compil" in record.getMessage()
 
 
-def _run_here(jobs: Sequence[_Job], sinks: Sequence[Callback]) -> dict[str, dict]:
-    return {job.scenario.name: job.run(sinks) for job in jobs}
+def _pool_init(parent: int, chunks: Any, logs: Any, compiled: Any, wanted: Any, level: int) -> None:
+    """Worker start: die with the run, send chunks and log records to it."""
+    import logging.handlers
+
+    from ddism_lab.util import die_with_parent
+
+    global _CHUNKS, _COMPILED, _WANTED
+    die_with_parent(parent)
+    _CHUNKS, _COMPILED, _WANTED = chunks, compiled, wanted
+    handler = logging.handlers.QueueHandler(logs)
+    handler.addFilter(_OnlyCompileLines())
+    lg = logging.getLogger("ddism_lab")
+    lg.handlers[:] = [handler]
+    lg.setLevel(level)
+    lg.propagate = False
 
 
-def _run_in_workers(
-    jobs: Sequence[_Job], sinks: Sequence[Callback], n_jobs: int
-) -> dict[str, dict]:
-    """Run the jobs in ``n_jobs`` worker processes; drain their chunks here as they come."""
-    from multiprocessing.managers import SyncManager
+def _standin_blocks(network: Any) -> Any:
+    """A design of the network's shapes (``A_i = -I``, ``K_i = 0``, ``C_i = B_i^T``) that
+    makes the simulator load or compile the same kernel as the real design: the kernel
+    depends on the plant, the dictionary and the coupling kind, never on the numbers."""
+    import numpy as np
 
-    from joblib.executor import get_memmapping_executor
+    from ddism_lab.design.algorithm import DesignBlock
 
-    from ddism_lab.util import worker_initializer
+    def one(plant: Any, dictionary: Any, S: int) -> Any:
+        n, m, z = plant.n_states, plant.n_inputs, dictionary.n_features
+        B = np.asarray(plant.B, float).reshape(n, m)
+        b = DesignBlock.empty(np.arange(S), n, m, z)
+        b.K[:] = 0.0
+        b.F[:] = 0.0
+        b.F[:, :, :n] = -np.eye(n)
+        b.C[:] = B.T
+        b.P[:] = np.eye(n)
+        b.B_hat[:] = B
+        b.scalars["Theta"][:] = 1.0
+        return b
 
-    init, initargs = worker_initializer()  # the workers die with this process, even on SIGKILL
-    manager = SyncManager()
-    manager.start(init, initargs)
+    if is_class_network(network):
+        return [one(c.plant, c.dictionary, len(c.members)) for c in network.classes]
+    return one(network.plant, network.dictionary, int(network.n_subsystems))
+
+
+def _prepare(job: _Job, compiler: bool) -> dict:
+    """Worker side, at the pool's start: load the kernel (one step of a stand-in design).
+
+    The ``compiler`` compiles it when it is not in the on-disk cache (then warms up the
+    figure code if the design still runs); the other workers wait for it and load it from
+    the cache (never a second compile). Returns what it did; never raises (the scenarios
+    then load it themselves).
+    """
+    import time
+    import warnings
+
+    t0 = time.perf_counter()
+    out: dict = {"compiler": compiler, "error": None}
     try:
-        chunks = manager.Queue()
-        # joblib's own reusable executor: the workers joblib's loky backend keeps warm (a bare
-        # loky executor would replace joblib's singleton with one of another class)
-        executor = get_memmapping_executor(n_jobs, initializer=init, initargs=initargs)
-        futures = {job.scenario.name: executor.submit(_worker, job, chunks) for job in jobs}
+        if not compiler:  # its figure code warms up on its first figure (no CPU taken
+            import numba  # noqa: F401 - from the design and the compile now)
 
-        def deliver(chunk: SimChunk) -> None:
-            for cb in sinks:
-                cb(chunk)
-
-        while not all(f.done() for f in futures.values()):
-            try:
-                deliver(chunks.get(timeout=0.05))
-            except queue_mod.Empty:
-                pass
-        while True:  # what was sent before the last worker finished
-            try:
-                deliver(chunks.get_nowait())
-            except queue_mod.Empty:
-                break
-        return {name: f.result() for name, f in futures.items()}
+            _COMPILED.wait(timeout=900)
+        _LOG_FILTER["compile_only"] = True
+        one_step = replace(job.scenario, horizon=job.settings.dt)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            replace(job, block=_standin_blocks(job.network), scenario=one_step).run([])
+    except Exception as exc:  # noqa: BLE001 - the scenarios load (or compile) it themselves
+        out["error"] = f"{type(exc).__name__}: {exc}"
     finally:
-        manager.shutdown()
+        _LOG_FILTER["compile_only"] = False
+        if compiler:
+            _COMPILED.set()
+    out["kernel_s"] = time.perf_counter() - t0
+    if compiler and not _WANTED.is_set():  # the design still runs: time to spare
+        _warm_figures()
+    out["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+def _warm_figures() -> None:
+    """Import matplotlib and draw a tiny figure once (fonts, mathtext, Agg and PDF), so a
+    scenario's figures start at once in this worker."""
+    import io
+
+    try:
+        from matplotlib import rc_context
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        from ddism_lab.figures import PAPER_STYLE
+
+        with rc_context(PAPER_STYLE):
+            fig = Figure(figsize=(1, 1))
+            FigureCanvasAgg(fig)
+            ax = fig.subplots()
+            ax.set_ylabel(r"$x_{i_1}$")
+            for fmt in ("png", "pdf"):
+                fig.savefig(io.BytesIO(), format=fmt, dpi=30)
+    except Exception:  # noqa: BLE001 - only a warm-up
+        pass
+
+
+def _run_job(job: _Job) -> dict:
+    """Worker side: run one scenario, sending every chunk to the run as it is made, then
+    an end marker (after the last chunk on the same queue)."""
+
+    def put(chunk: SimChunk) -> None:
+        _CHUNKS.put(("chunk", chunk))
+
+    try:
+        return job.run([put])
+    finally:
+        _CHUNKS.put(("end", job.scenario.name))
+
+
+class ScenarioPool:
+    """Worker processes for the scenarios, started before the design so they are ready by
+    the time it ends.
+
+    At the start one worker compiles the simulation kernel of the network (one step of the
+    first scenario on a stand-in design of the network's shapes: the kernel depends on the
+    plant, the dictionary, the coupling kind and the ``sim`` settings, not on the design) and
+    writes it to numba's on-disk cache; the others import the figure code meanwhile, wait for
+    it and load it from the cache. So the kernel is compiled once, beside the design, and
+    every scenario starts at once. Scenario chunks and the workers' log records (the compile
+    lines, with their own time stamps) come back through queues; the workers also draw
+    figures and run the checks they are given (:meth:`submit`). They ignore Ctrl-C and die
+    with this process, also on SIGKILL.
+
+    Parameters
+    ----------
+    network : Network
+        The network to be designed (a network of classes too).
+    sim_cfg : mapping or SimSettings
+        The ``sim`` group.
+    n_workers : int
+        Worker processes (at most the number of scenarios is useful).
+    seed : int
+        The run's root seed.
+    """
+
+    def __init__(self, network: Network, sim_cfg: Any, n_workers: int, *, seed: int) -> None:
+        import threading
+        import time
+
+        # loky's executor (not joblib's shared one): like multiprocessing's spawn, but the
+        # workers never re-run the launching script (an unguarded script stays safe)
+        from joblib.externals.loky.backend.context import get_context
+        from joblib.externals.loky.process_executor import ProcessPoolExecutor
+
+        from ddism_lab.util import worker_initializer
+
+        sim = sim_cfg if isinstance(sim_cfg, SimSettings) else SimSettings.from_config(sim_cfg)
+        self.n_workers = max(1, int(n_workers))
+        self._t0 = time.perf_counter()
+        ctx = get_context("loky")
+        self._chunks = ctx.Queue()
+        self._logs = ctx.Queue()
+        compiled, self._wanted = ctx.Event(), ctx.Event()
+        self._events = (compiled, self._wanted)
+        _, (parent,) = worker_initializer()
+        self._executor = ProcessPoolExecutor(
+            self.n_workers,
+            context=ctx,
+            initializer=_pool_init,
+            initargs=(
+                parent,
+                self._chunks,
+                self._logs,
+                compiled,
+                self._wanted,
+                log.getEffectiveLevel(),
+            ),
+        )
+        self._forwarder = threading.Thread(target=self._forward_logs, daemon=True)
+        self._forwarder.start()
+        self._ready: list[Any] = []
+        self._started: dict[str, Any] = {}
+        if sim.engine == "numba" and sim.scenarios:
+            job = _Job(network, None, sim, sim.scenarios[0], seed, None, 0.0)
+            self._ready = [
+                self._executor.submit(_prepare, job, k == 0) for k in range(self.n_workers)
+            ]
+            log.info(
+                "starting %d scenario worker(s); one loads or compiles the simulation kernel "
+                "while the design runs",
+                self.n_workers,
+            )
+
+    def _forward_logs(self) -> None:
+        while True:
+            try:
+                record = self._logs.get()
+            except (EOFError, OSError, ValueError):
+                return
+            if record is None:
+                return
+            logging.getLogger(record.name).handle(record)
+
+    def wait_ready(self) -> None:
+        """Wait until every worker has loaded the kernel (logs how long, if at all)."""
+        import time
+
+        t0 = time.perf_counter()
+        self._wanted.set()
+        for f in self._ready:
+            res = f.result()
+            if res.get("error"):
+                log.warning("a scenario worker could not load the kernel ahead: %s", res["error"])
+        waited = time.perf_counter() - t0
+        if self._ready and waited >= 0.05:
+            log.info("waited %.1f s for the simulation kernel", waited)
+        self._ready = []
+
+    def submit(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+        """Run ``fn(*args, **kwargs)`` in a worker (after the work submitted before it)."""
+        return self._executor.submit(fn, *args, **kwargs)
+
+    def start(
+        self,
+        network: Network,
+        block: Any,
+        certificate: Any,
+        sim_cfg: Mapping,
+        *,
+        seed: int,
+        ism_region: float = 0.0,
+    ) -> None:
+        """Start the scenarios now (as :func:`simulate_from_config` would with this pool);
+        their chunks wait in the queue until it collects them. Nothing starts when the
+        settings are refused (:func:`simulate_from_config` then raises)."""
+        try:
+            _, jobs = _scenario_jobs(network, block, certificate, sim_cfg, seed, ism_region)
+        except Exception:  # noqa: BLE001 - reported by simulate_from_config
+            return
+        if jobs:
+            self._started = self._submit(jobs)
+
+    def _submit(self, jobs: Sequence[_Job]) -> dict[str, Any]:
+        self.wait_ready()
+        order = sorted(jobs, key=lambda j: -float(j.scenario.horizon))  # the longest first
+        return {j.scenario.name: self.submit(_run_job, j) for j in order}
+
+    def run(
+        self,
+        jobs: Sequence[_Job],
+        sinks: Sequence[Callback],
+        on_done: Callable[[str, dict], None] | None = None,
+    ) -> dict[str, dict]:
+        """Run the scenarios (the longest first); every chunk reaches ``sinks`` here while
+        they run; ``on_done(name, metrics)`` is called as each one ends (its chunks all
+        delivered). Returns ``{name: metrics}`` in the order of ``jobs``."""
+        started = self._started
+        self._started = {}
+        if not started:
+            started = self._submit(jobs)
+        elif set(started) != {j.scenario.name for j in jobs}:
+            raise RuntimeError(
+                f"the pool started the scenarios {sorted(started)}, not these: call start() "
+                "with the arguments of simulate_from_config"
+            )
+        futures = started
+        results: dict[str, dict] = {}
+        while len(results) < len(futures):
+            try:
+                kind, payload = self._chunks.get(timeout=0.05)
+            except queue_mod.Empty:
+                for f in futures.values():  # a scenario raised or its worker died
+                    if f.done() and f.exception() is not None:
+                        raise f.exception() from None  # type: ignore[misc]
+                continue
+            if kind == "chunk":
+                for cb in sinks:
+                    cb(payload)
+            elif kind == "end":
+                results[payload] = futures[payload].result()
+                if on_done is not None:
+                    on_done(payload, results[payload])
+        return {j.scenario.name: results[j.scenario.name] for j in jobs}
+
+    def close(self) -> None:
+        """End the workers at once (idle at the end of a run; on an error or for an unused
+        pool, e.g. still compiling for an uncertified network, whatever they were doing):
+        an idle worker's interpreter teardown takes seconds (numba). Then the queues'
+        semaphores are released (a run ends with ``os._exit``: none is left to the
+        resource tracker)."""
+        import gc
+
+        if self._executor is None:
+            return
+        try:
+            self._logs.put(None)
+        except (OSError, ValueError):
+            pass
+        self._forwarder.join(timeout=1.0)
+        try:
+            self._executor.shutdown(wait=True, kill_workers=True)
+        except Exception:  # noqa: BLE001 - a broken pool is already down
+            pass
+        for q in (self._chunks, self._logs):
+            q.close()
+            q.cancel_join_thread()
+        self._executor = self._chunks = self._logs = self._events = self._wanted = None
+        self._ready, self._started = [], {}
+        gc.collect()
+
+    def __enter__(self) -> ScenarioPool:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+def _run_here(
+    jobs: Sequence[_Job], sinks: Sequence[Callback], on_done: Callable[[str, dict], None]
+) -> dict[str, dict]:
+    results = {}
+    for job in jobs:
+        results[job.scenario.name] = job.run(sinks)
+        on_done(job.scenario.name, results[job.scenario.name])
+    return results
+
+
+def _scenario_jobs(
+    network: Network, block: Any, certificate: Any, sim_cfg: Any, seed: int, ism_region: float
+) -> tuple[SimSettings, list[_Job]]:
+    """The validated ``sim`` group and one job per scenario (none when it is off)."""
+    settings = sim_cfg if isinstance(sim_cfg, SimSettings) else SimSettings.from_config(sim_cfg)
+    if not settings.enabled:
+        return settings, []
+    settings.check(n_subsystems=network.n_subsystems, gamma_bound=_gamma_bound(network))
+    kappa = None
+    if certificate is not None and getattr(certificate, "certified", False):
+        kappa = float(certificate.kappa)
+    jobs = [
+        _Job(network, block, settings, sc, seed, kappa, float(ism_region))
+        for sc in settings.scenarios
+    ]
+    return settings, jobs
+
+
+def scenario_workers(sim_cfg: Any) -> int:
+    """How many worker processes the scenarios of ``sim_cfg`` run in (1: in this process).
+
+    ``sim.n_jobs`` (0: the cores), at most one per scenario; 0 when the simulation is off.
+    """
+    sim = sim_cfg if isinstance(sim_cfg, SimSettings) else SimSettings.from_config(sim_cfg)
+    if not sim.enabled or not sim.scenarios:
+        return 0
+    n = sim.n_jobs if sim.n_jobs > 0 else (os.cpu_count() or 1)
+    return max(1, min(n, len(sim.scenarios)))
 
 
 def simulate_from_config(
@@ -149,6 +462,8 @@ def simulate_from_config(
     out_dir: Path | None = None,
     callbacks: Sequence[Callable[[SimChunk], None]] = (),
     ism_region: float = 0.0,
+    pool: ScenarioPool | None = None,
+    on_scenario: Callable[[str, dict], None] | None = None,
 ) -> dict:
     """Run the ``sim.scenarios`` of a designed network; the pipeline's entry point.
 
@@ -173,6 +488,12 @@ def simulate_from_config(
         dt`` simulated seconds, per scenario); chunks of concurrent scenarios interleave.
     ism_region : float
         The design's ``ism.region``: ISM scenarios starting outside it warn before they start.
+    pool : ScenarioPool, optional
+        Workers started earlier (the pipeline starts them before the design, so the kernel
+        is compiled beside it); with ``sim.n_jobs > 1`` and none given, a pool is started
+        here and stopped at the end.
+    on_scenario : callable, optional
+        ``on_scenario(name, metrics)`` as each scenario ends (all its chunks delivered).
 
     Returns
     -------
@@ -180,17 +501,9 @@ def simulate_from_config(
         ``{"settings": ..., "scenarios": {name: metrics}, "figures": [paths]}`` (JSON-able);
         ``{"enabled": False, ...}`` with no scenarios when ``sim.enabled`` is false.
     """
-    settings = SimSettings.from_config(sim_cfg)
+    settings, jobs = _scenario_jobs(network, block, certificate, sim_cfg, seed, ism_region)
     if not settings.enabled:
         return {"enabled": False, "settings": settings.to_dict(), "scenarios": {}, "figures": []}
-    settings.check(n_subsystems=network.n_subsystems, gamma_bound=_gamma_bound(network))
-    kappa = None
-    if certificate is not None and getattr(certificate, "certified", False):
-        kappa = float(certificate.kappa)
-    jobs = [
-        _Job(network, block, settings, sc, seed, kappa, float(ism_region))
-        for sc in settings.scenarios
-    ]
     sinks = list(callbacks)
     collector = None
     if settings.figures and out_dir is not None:
@@ -202,16 +515,21 @@ def simulate_from_config(
         {sc.name: sc.horizon for sc in settings.scenarios}, enabled=settings.progress
     )
     sinks.append(progress)
-    n_jobs = settings.n_jobs if settings.n_jobs > 0 else (os.cpu_count() or 1)
-    n_jobs = min(n_jobs, len(jobs))
+
+    def done(name: str, metrics: dict) -> None:
+        progress.finish(name, metrics["status"], metrics["t_final"])
+        if on_scenario is not None:
+            on_scenario(name, metrics)
+
+    n_jobs = scenario_workers(settings)
     with progress:
         if n_jobs <= 1:
-            results = _run_here(jobs, sinks)
+            results = _run_here(jobs, sinks, done)
+        elif pool is not None:
+            results = pool.run(jobs, sinks, done)
         else:
-            _compile_here(jobs)
-            results = _run_in_workers(jobs, sinks, n_jobs)
-        for name, metrics in results.items():
-            progress.finish(name, metrics["status"], metrics["t_final"])
+            with ScenarioPool(network, settings, n_jobs, seed=seed) as own:
+                results = own.run(jobs, sinks, done)
     figures: list[str] = []
     if collector is not None:
         from ddism_lab.figures import make_figures
