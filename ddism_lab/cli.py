@@ -261,6 +261,7 @@ def precheck(argv: Sequence[str]) -> str | None:
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
+    _COMPOSED.clear()
     for variant in variants:
         ov = [o for o in variant if not o.startswith("hydra.searchpath")] + extra + [
             o for o in variant if o.startswith("hydra.searchpath")
@@ -268,12 +269,40 @@ def precheck(argv: Sequence[str]) -> str | None:
         GlobalHydra.instance().clear()
         try:
             with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-                compose(args.config_name or "config", overrides=ov, return_hydra_config=True)
+                cfg = compose(args.config_name or "config", overrides=ov, return_hydra_config=True)
+            if len(variants) == 1 and not args.multirun:
+                _COMPOSED.append(cfg)  # the one run's config (its scenario workers start now)
         except Exception as exc:  # noqa: BLE001 - any composition error: one line
             return _composition_message(exc)
         finally:
             GlobalHydra.instance().clear()
     return None
+
+
+#: The config :func:`precheck` composed for a single run (not a sweep).
+_COMPOSED: list[Any] = []
+
+
+def _prestart_scenario_workers() -> None:
+    """Start the scenario workers of the checked single run now, before Hydra composes it
+    again and the network is built: they import the simulator meanwhile and the run takes
+    them (:func:`ddism_lab.simulate.scenarios.take_workers`), so the kernel compile that one
+    of them does beside the design starts about a second earlier."""
+    if not _COMPOSED:
+        return
+    try:
+        from omegaconf import OmegaConf
+
+        from ddism_lab.simulate.scenarios import prestart_workers, scenario_workers
+        from ddism_lab.simulate.settings import SimSettings
+
+        cfg = _COMPOSED.pop()
+        sim = SimSettings.from_config(OmegaConf.to_container(cfg.sim, resolve=True))
+        n = scenario_workers(sim) if sim.engine == "numba" else 0
+    except Exception:  # noqa: BLE001 - the run validates its config itself
+        return
+    if n > 1:
+        prestart_workers(n)
 
 
 def refused_folder(argv: Sequence[str]) -> Path | None:
@@ -639,6 +668,7 @@ def run_cli(argv: Sequence[str] | None = None) -> None:
             where = f" [{out}]" if out is not None else ""
             print(f"ddism-lab: config error: {err}{where}", file=sys.stderr)
             raise SystemExit(int(Exit.CONFIG))
+        _prestart_scenario_workers()
         import hydra
         from hydra.core.global_hydra import GlobalHydra
 
@@ -659,7 +689,9 @@ def run_cli(argv: Sequence[str] | None = None) -> None:
         if argv is None:  # the console script: a signal during the teardown ends it at once
             _exit_on_signal_with(_teardown_code())
         from ddism_lab.parallel import shutdown_workers
+        from ddism_lab.simulate.scenarios import discard_workers
 
+        discard_workers()  # scenario workers started for a run that did not take them
         shutdown_workers()  # the invocation's workers (shared by a sweep's jobs) and Dask client
         if old_term is not None and argv is not None:  # in-process callers get theirs back
             signal.signal(signal.SIGTERM, old_term)

@@ -216,22 +216,24 @@ def _scenario_workers(network: Network, settings: RunSettings) -> Iterator[Any]:
     the simulation kernel while the design runs; None when the scenarios run in this
     process (``sim.n_jobs = 1``), the simulator is off or the engine is numpy. Ended at the
     end (idle by then) or on an error (whatever they do)."""
-    pool = None
-    try:
-        from ddism_lab.simulate.scenarios import ScenarioPool, scenario_workers
-        from ddism_lab.simulate.settings import SimSettings
+    from ddism_lab.simulate.scenarios import discard_workers, scenario_workers, take_workers
+    from ddism_lab.simulate.settings import SimSettings
 
-        sim = SimSettings.from_config(settings.sim)
-        n = scenario_workers(sim)
-        if n > 1 and sim.engine == "numba":
-            pool = ScenarioPool(network, sim, n, seed=settings.seed)
-    except Exception:  # noqa: BLE001 - a bad sim group is reported where it is used
-        pool = None
     try:
+        sim = SimSettings.from_config(settings.sim)
+        n = scenario_workers(sim) if sim.engine == "numba" else 0
+    except Exception:  # noqa: BLE001 - a bad sim group is reported where it is used
+        n = 0
+    if n <= 1:
+        discard_workers()  # started by the CLI for another config
+        yield None
+        return
+    pool = take_workers(n)  # started by the CLI already, or now
+    try:
+        pool.prepare(network, sim, seed=settings.seed)
         yield pool
     finally:
-        if pool is not None:
-            pool.close()
+        pool.close()
 
 
 def _sim_design(design: NetworkDesign, settings: RunSettings) -> tuple[Any, Any]:

@@ -65,12 +65,14 @@ def sampled_job(
     *overrides: str, env: dict | None = None, interval: float = 0.5, cwd: Path = REPO
 ) -> tuple[Job, dict]:
     """Run ``python -m ddism_lab overrides...`` and sample its RSS (with every descendant) and
-    the load average from outside; returns the job and ``{peak_rss_mb, load_start, load_end}``."""
+    the load average from outside; returns the job and ``{peak_rss_mb, load_start, load_end,
+    cpu_s}`` (``cpu_s``: CPU time of the job and all its workers, as last sampled)."""
     import psutil
 
     args = [sys.executable, "-m", "ddism_lab", *overrides]
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
+    cpu_seen: dict[int, float] = {}  # CPU time of every descendant, at its last sample
     with tempfile.TemporaryFile("w+") as fo, tempfile.TemporaryFile("w+") as fe:
         proc = subprocess.Popen(args, stdout=fo, stderr=fe, text=True, cwd=cwd, env=env)
         peak = 0
@@ -82,6 +84,8 @@ def sampled_job(
                 for q in procs:
                     try:
                         total += q.memory_info().rss
+                        ct = q.cpu_times()
+                        cpu_seen[q.pid] = ct.user + ct.system
                     except psutil.Error:
                         pass
                 peak = max(peak, total)
@@ -92,7 +96,14 @@ def sampled_job(
         fo.seek(0)
         fe.seek(0)
         job = Job(list(overrides), proc.returncode, wall, fo.read(), fe.read())
-    return job, {"peak_rss_mb": peak / 2**20, "load_start": load0, "load_end": os.getloadavg()[0]}
+    # sampled: a process's last slice before it ends (< interval) is missed
+    cpu = sum(cpu_seen.values())
+    return job, {
+        "peak_rss_mb": peak / 2**20,
+        "load_start": load0,
+        "load_end": os.getloadavg()[0],
+        "cpu_s": cpu,
+    }
 
 
 def study(out: Path, sizes: tuple[int, ...], *, resume: bool, overrides: list[str]) -> pd.DataFrame:
@@ -337,9 +348,11 @@ def _cold_pair(out: Path, overrides: list[str], who: str, root: Path) -> list[di
     for label in ("cold", "warm"):
         run = out / label
         t_start = time.time()
-        job, outer = sampled_job(f"hydra.run.dir={run}", *overrides, env=env, cwd=root)
+        job, outer = sampled_job(
+            f"hydra.run.dir={run}", *overrides, env=env, cwd=root, interval=0.2
+        )
         print(
-            f"[{job.wall_s:7.1f} s] {who} {label}: {job.last_line} (peak RSS"
+            f"[{job.wall_s:7.1f} s, CPU {outer['cpu_s']:.1f} s] {who} {label}: {job.last_line} (peak RSS"
             f" {outer['peak_rss_mb']:.0f} MB, load {outer['load_start']:.1f}->"
             f"{outer['load_end']:.1f})",
             flush=True,
@@ -367,6 +380,7 @@ def _cold_pair(out: Path, overrides: list[str], who: str, root: Path) -> list[di
                 "checkout": who,
                 "run": label,
                 "wall (s)": job.wall_s,
+                "CPU (s)": outer["cpu_s"],
                 "returncode": job.returncode,
                 "kernel compiles (s)": ",".join(f"{c:.1f}" for c in compiles),
                 "peak RSS (MB)": outer["peak_rss_mb"],

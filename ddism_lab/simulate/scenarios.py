@@ -27,7 +27,14 @@ from ddism_lab.simulate.loop import simulate
 from ddism_lab.simulate.progress import ScenarioProgress
 from ddism_lab.simulate.settings import ScenarioSettings, SimSettings
 
-__all__ = ["ScenarioPool", "scenario_workers", "simulate_from_config"]
+__all__ = [
+    "ScenarioPool",
+    "discard_workers",
+    "prestart_workers",
+    "scenario_workers",
+    "simulate_from_config",
+    "take_workers",
+]
 
 log = logging.getLogger("ddism_lab")
 
@@ -99,7 +106,7 @@ class _OnlyCompileLines(logging.Filter):
         return not _LOG_FILTER["compile_only"] or "compil" in record.getMessage()
 
 
-def _pool_init(parent: int, chunks: Any, logs: Any, compiled: Any, wanted: Any, level: int) -> None:
+def _pool_init(parent: int, chunks: Any, logs: Any, compiled: Any, wanted: Any) -> None:
     """Worker start: die with the run, send chunks and log records to it."""
     import logging.handlers
 
@@ -112,8 +119,15 @@ def _pool_init(parent: int, chunks: Any, logs: Any, compiled: Any, wanted: Any, 
     handler.addFilter(_OnlyCompileLines())
     lg = logging.getLogger("ddism_lab")
     lg.handlers[:] = [handler]
-    lg.setLevel(level)
+    lg.setLevel(logging.DEBUG)  # the run's handlers decide
     lg.propagate = False
+
+
+def _warm_imports() -> None:
+    """Worker side, at its start: import what the kernel needs (numba, the simulator)."""
+    import numba  # noqa: F401
+
+    import ddism_lab.simulate.engines  # noqa: F401
 
 
 def _standin_blocks(network: Any) -> Any:
@@ -230,19 +244,13 @@ class ScenarioPool:
 
     Parameters
     ----------
-    network : Network
-        The network to be designed (a network of classes too).
-    sim_cfg : mapping or SimSettings
-        The ``sim`` group.
     n_workers : int
-        Worker processes (at most the number of scenarios is useful).
-    seed : int
-        The run's root seed.
+        Worker processes (at most the number of scenarios is useful); they start and import
+        the simulator at once, :meth:`prepare` gives them the network's kernel.
     """
 
-    def __init__(self, network: Network, sim_cfg: Any, n_workers: int, *, seed: int) -> None:
+    def __init__(self, n_workers: int) -> None:
         import threading
-        import time
 
         # loky's executor (not joblib's shared one): like multiprocessing's spawn, but the
         # workers never re-run the launching script (an unguarded script stays safe)
@@ -251,9 +259,7 @@ class ScenarioPool:
 
         from ddism_lab.util import worker_initializer
 
-        sim = sim_cfg if isinstance(sim_cfg, SimSettings) else SimSettings.from_config(sim_cfg)
         self.n_workers = max(1, int(n_workers))
-        self._t0 = time.perf_counter()
         ctx = get_context("loky")
         self._chunks = ctx.Queue()
         self._logs = ctx.Queue()
@@ -264,29 +270,27 @@ class ScenarioPool:
             self.n_workers,
             context=ctx,
             initializer=_pool_init,
-            initargs=(
-                parent,
-                self._chunks,
-                self._logs,
-                compiled,
-                self._wanted,
-                log.getEffectiveLevel(),
-            ),
+            initargs=(parent, self._chunks, self._logs, compiled, self._wanted),
         )
         self._forwarder = threading.Thread(target=self._forward_logs, daemon=True)
         self._forwarder.start()
         self._ready: list[Any] = []
         self._started: dict[str, Any] = {}
-        if sim.engine == "numba" and sim.scenarios:
-            job = _Job(network, None, sim, sim.scenarios[0], seed, None, 0.0)
-            self._ready = [
-                self._executor.submit(_prepare, job, k == 0) for k in range(self.n_workers)
-            ]
-            log.info(
-                "starting %d scenario worker(s); one loads or compiles the simulation kernel "
-                "while the design runs",
-                self.n_workers,
-            )
+        for _ in range(self.n_workers):  # they start and import the simulator now
+            self._executor.submit(_warm_imports)
+
+    def prepare(self, network: Network, sim_cfg: Any, *, seed: int) -> None:
+        """Load (or compile) the kernel of ``network`` in the workers, in the background."""
+        sim = sim_cfg if isinstance(sim_cfg, SimSettings) else SimSettings.from_config(sim_cfg)
+        if sim.engine != "numba" or not sim.scenarios or self._ready:
+            return
+        job = _Job(network, None, sim, sim.scenarios[0], seed, None, 0.0)
+        self._ready = [self._executor.submit(_prepare, job, k == 0) for k in range(self.n_workers)]
+        log.info(
+            "%d scenario worker(s) started; one loads or compiles the simulation kernel while "
+            "the design runs",
+            self.n_workers,
+        )
 
     def _forward_logs(self) -> None:
         while True:
@@ -296,7 +300,9 @@ class ScenarioPool:
                 return
             if record is None:
                 return
-            logging.getLogger(record.name).handle(record)
+            target = logging.getLogger(record.name)
+            if target.isEnabledFor(record.levelno):  # the workers send every level
+                target.handle(record)
 
     def wait_ready(self) -> None:
         """Wait until every worker has loaded the kernel (logs how long, if at all)."""
@@ -410,6 +416,32 @@ class ScenarioPool:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+_PRESTARTED: list[ScenarioPool] = []
+
+
+def prestart_workers(n_workers: int) -> None:
+    """Start ``n_workers`` scenario workers now, before the run's network is built (the CLI
+    does so right after composing the config); the run adopts them (:func:`take_workers`)."""
+    discard_workers()
+    _PRESTARTED.append(ScenarioPool(n_workers))
+
+
+def take_workers(n_workers: int) -> ScenarioPool:
+    """The pre-started workers when there are ``n_workers`` of them, else a new pool."""
+    pool = _PRESTARTED.pop() if _PRESTARTED else None
+    if pool is not None and pool.n_workers == n_workers:
+        return pool
+    if pool is not None:
+        pool.close()
+    return ScenarioPool(n_workers)
+
+
+def discard_workers() -> None:
+    """End pre-started workers no run took (e.g. the job was refused or skipped)."""
+    while _PRESTARTED:
+        _PRESTARTED.pop().close()
 
 
 def _run_here(
@@ -528,7 +560,8 @@ def simulate_from_config(
         elif pool is not None:
             results = pool.run(jobs, sinks, done)
         else:
-            with ScenarioPool(network, settings, n_jobs, seed=seed) as own:
+            with ScenarioPool(n_jobs) as own:
+                own.prepare(network, settings, seed=seed)
                 results = own.run(jobs, sinks, done)
     figures: list[str] = []
     if collector is not None:
