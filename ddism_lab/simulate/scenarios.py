@@ -304,20 +304,15 @@ class ScenarioPool:
             if target.isEnabledFor(record.levelno):  # the workers send every level
                 target.handle(record)
 
-    def wait_ready(self) -> None:
-        """Wait until every worker has loaded the kernel (logs how long, if at all)."""
-        import time
-
-        t0 = time.perf_counter()
-        self._wanted.set()
-        for f in self._ready:
-            res = f.result()
-            if res.get("error"):
-                log.warning("a scenario worker could not load the kernel ahead: %s", res["error"])
-        waited = time.perf_counter() - t0
-        if self._ready and waited >= 0.05:
-            log.info("waited %.1f s for the simulation kernel", waited)
-        self._ready = []
+    def _check_ready(self) -> None:
+        """Warn about a worker that could not load the kernel ahead (once it is known)."""
+        for f in [f for f in self._ready if f.done()]:
+            self._ready.remove(f)
+            err = None if f.exception() is not None else f.result().get("error")
+            if f.exception() is not None or err:
+                log.warning(
+                    "a scenario worker could not load the kernel ahead: %s", err or f.exception()
+                )
 
     def submit(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
         """Run ``fn(*args, **kwargs)`` in a worker (after the work submitted before it)."""
@@ -344,7 +339,9 @@ class ScenarioPool:
             self._started = self._submit(jobs)
 
     def _submit(self, jobs: Sequence[_Job]) -> dict[str, Any]:
-        self.wait_ready()
+        """Queue the scenarios (the longest first) behind the kernel's preparation: no
+        waiting here; a worker takes one as soon as it has loaded the kernel."""
+        self._wanted.set()
         order = sorted(jobs, key=lambda j: -float(j.scenario.horizon))  # the longest first
         return {j.scenario.name: self.submit(_run_job, j) for j in order}
 
@@ -372,6 +369,7 @@ class ScenarioPool:
             try:
                 kind, payload = self._chunks.get(timeout=0.05)
             except queue_mod.Empty:
+                self._check_ready()
                 for f in futures.values():  # a scenario raised or its worker died
                     if f.done() and f.exception() is not None:
                         raise f.exception() from None  # type: ignore[misc]
