@@ -170,10 +170,8 @@ def _prepare(job: _Job, compiler: bool) -> dict:
     t0 = time.perf_counter()
     out: dict = {"compiler": compiler, "error": None}
     try:
-        if not compiler:  # its figure code warms up on its first figure (no CPU taken
-            import numba  # noqa: F401 - from the design and the compile now)
-
-            _COMPILED.wait(timeout=900)
+        if not compiler:  # imports after the compile (byte-compiled once, by the compiler);
+            _COMPILED.wait(timeout=900)  # its figure code warms up on its first figure
         _LOG_FILTER["compile_only"] = True
         one_step = replace(job.scenario, horizon=job.settings.dt)
         with warnings.catch_warnings():
@@ -276,8 +274,9 @@ class ScenarioPool:
         self._forwarder.start()
         self._ready: list[Any] = []
         self._started: dict[str, Any] = {}
-        for _ in range(self.n_workers):  # they start and import the simulator now
-            self._executor.submit(_warm_imports)
+        # the workers start now; one imports the simulator (the others wait for its compile
+        # first: on a fresh machine two at once would both byte-compile numba)
+        self._executor.submit(_warm_imports)
 
     def prepare(self, network: Network, sim_cfg: Any, *, seed: int) -> None:
         """Load (or compile) the kernel of ``network`` in the workers, in the background."""
