@@ -95,7 +95,6 @@ def _gamma_bound(network: Any) -> float:
 # worker side: set by _pool_init in each worker process
 _CHUNKS: Any = None
 _COMPILED: Any = None
-_WANTED: Any = None  # set by the run when it needs the workers (the design has ended)
 _LOG_FILTER: dict[str, bool] = {"compile_only": False}
 
 
@@ -106,15 +105,15 @@ class _OnlyCompileLines(logging.Filter):
         return not _LOG_FILTER["compile_only"] or "compil" in record.getMessage()
 
 
-def _pool_init(parent: int, chunks: Any, logs: Any, compiled: Any, wanted: Any) -> None:
+def _pool_init(parent: int, chunks: Any, logs: Any, compiled: Any) -> None:
     """Worker start: die with the run, send chunks and log records to it."""
     import logging.handlers
 
     from ddism_lab.util import die_with_parent
 
-    global _CHUNKS, _COMPILED, _WANTED
+    global _CHUNKS, _COMPILED
     die_with_parent(parent)
-    _CHUNKS, _COMPILED, _WANTED = chunks, compiled, wanted
+    _CHUNKS, _COMPILED = chunks, compiled
     handler = logging.handlers.QueueHandler(logs)
     handler.addFilter(_OnlyCompileLines())
     lg = logging.getLogger("ddism_lab")
@@ -159,10 +158,10 @@ def _standin_blocks(network: Any) -> Any:
 def _prepare(job: _Job, compiler: bool) -> dict:
     """Worker side, at the pool's start: load the kernel (one step of a stand-in design).
 
-    The ``compiler`` compiles it when it is not in the on-disk cache (then warms up the
-    figure code if the design still runs); the other workers wait for it and load it from
-    the cache (never a second compile). Returns what it did; never raises (the scenarios
-    then load it themselves).
+    The ``compiler`` compiles it when it is not in the on-disk cache; the other workers wait
+    for it and load it from the cache (never a second compile). Figure code is not warmed
+    up here: that would take CPU from the design (a worker's first figure pays it). Returns
+    what it did; never raises (the scenarios then load the kernel themselves).
     """
     import time
     import warnings
@@ -170,8 +169,8 @@ def _prepare(job: _Job, compiler: bool) -> dict:
     t0 = time.perf_counter()
     out: dict = {"compiler": compiler, "error": None}
     try:
-        if not compiler:  # imports after the compile (byte-compiled once, by the compiler);
-            _COMPILED.wait(timeout=900)  # its figure code warms up on its first figure
+        if not compiler:  # imports after the compile (byte-compiled once, by the compiler)
+            _COMPILED.wait(timeout=900)
         _LOG_FILTER["compile_only"] = True
         one_step = replace(job.scenario, horizon=job.settings.dt)
         with warnings.catch_warnings():
@@ -183,34 +182,8 @@ def _prepare(job: _Job, compiler: bool) -> dict:
         _LOG_FILTER["compile_only"] = False
         if compiler:
             _COMPILED.set()
-    out["kernel_s"] = time.perf_counter() - t0
-    if compiler and not _WANTED.is_set():  # the design still runs: time to spare
-        _warm_figures()
     out["wall_s"] = time.perf_counter() - t0
     return out
-
-
-def _warm_figures() -> None:
-    """Import matplotlib and draw a tiny figure once (fonts, mathtext, Agg and PDF), so a
-    scenario's figures start at once in this worker."""
-    import io
-
-    try:
-        from matplotlib import rc_context
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-
-        from ddism_lab.figures import PAPER_STYLE
-
-        with rc_context(PAPER_STYLE):
-            fig = Figure(figsize=(1, 1))
-            FigureCanvasAgg(fig)
-            ax = fig.subplots()
-            ax.set_ylabel(r"$x_{i_1}$")
-            for fmt in ("png", "pdf"):
-                fig.savefig(io.BytesIO(), format=fmt, dpi=30)
-    except Exception:  # noqa: BLE001 - only a warm-up
-        pass
 
 
 def _run_job(job: _Job) -> dict:
@@ -261,14 +234,14 @@ class ScenarioPool:
         ctx = get_context("loky")
         self._chunks = ctx.Queue()
         self._logs = ctx.Queue()
-        compiled, self._wanted = ctx.Event(), ctx.Event()
-        self._events = (compiled, self._wanted)
+        compiled = ctx.Event()
+        self._events = (compiled,)
         _, (parent,) = worker_initializer()
         self._executor = ProcessPoolExecutor(
             self.n_workers,
             context=ctx,
             initializer=_pool_init,
-            initargs=(parent, self._chunks, self._logs, compiled, self._wanted),
+            initargs=(parent, self._chunks, self._logs, compiled),
         )
         self._forwarder = threading.Thread(target=self._forward_logs, daemon=True)
         self._forwarder.start()
@@ -340,7 +313,6 @@ class ScenarioPool:
     def _submit(self, jobs: Sequence[_Job]) -> dict[str, Any]:
         """Queue the scenarios (the longest first) behind the kernel's preparation: no
         waiting here; a worker takes one as soon as it has loaded the kernel."""
-        self._wanted.set()
         order = sorted(jobs, key=lambda j: -float(j.scenario.horizon))  # the longest first
         return {j.scenario.name: self.submit(_run_job, j) for j in order}
 
@@ -404,7 +376,7 @@ class ScenarioPool:
         for q in (self._chunks, self._logs):
             q.close()
             q.cancel_join_thread()
-        self._executor = self._chunks = self._logs = self._events = self._wanted = None
+        self._executor = self._chunks = self._logs = self._events = None
         self._ready, self._started = [], {}
         gc.collect()
 
