@@ -206,9 +206,9 @@ class ScenarioPool:
     At the start one worker compiles the simulation kernel of the network (one step of the
     first scenario on a stand-in design of the network's shapes: the kernel depends on the
     plant, the dictionary, the coupling kind and the ``sim`` settings, not on the design) and
-    writes it to numba's on-disk cache; the others import the figure code meanwhile, wait for
-    it and load it from the cache. So the kernel is compiled once, beside the design, and
-    every scenario starts at once. Scenario chunks and the workers' log records (the compile
+    writes it to numba's on-disk cache; the others wait for it and load it from the cache.
+    So the kernel is compiled once, beside the design, and the scenarios, queued behind that
+    preparation as the design ends (:meth:`start`), begin as soon as a worker is ready. Scenario chunks and the workers' log records (the compile
     lines, with their own time stamps) come back through queues; the workers also draw
     figures and run the checks they are given (:meth:`submit`). They ignore Ctrl-C and die
     with this process, also on SIGKILL.
