@@ -128,6 +128,7 @@ class RunSettings:
     n_features: int = 0
     tune_kappa: bool = False
     tune_samples: int = 8
+    kappa_fallback: bool = False
     plant_spec: Any = None
     dictionary_spec: Any = None
     interconnection: Any = None
@@ -549,6 +550,13 @@ def validate_config(cfg: Any) -> RunSettings:
         T_growth=design["T_growth"],
         # Lemma 1: [Delta; U] of full row rank needs T >= z + m
         T_min=n_features + plant.n_inputs if design["T_min"] is None else design["T_min"],
+        # exact data fix the SDP's optimum: more data cannot mend Theorem 3, kappa_fallback does
+        recollect_binding=not (
+            design["kappa_fallback"]
+            and data_s.source == "plant"
+            and data_s.derivative == "exact"
+            and data_s.noise_std == 0
+        ),
     )
     if data_s.T < design_s.T_min:
         log.info(
@@ -622,6 +630,7 @@ def validate_config(cfg: Any) -> RunSettings:
         n_features=n_features,
         tune_kappa=bool(design["tune_kappa"]),
         tune_samples=int(design["tune_samples"]),
+        kappa_fallback=bool(design["kappa_fallback"]),
         plant_spec=plant,
         dictionary_spec=dictionary,
         interconnection=net,

@@ -95,6 +95,7 @@ class DesignConf:
     T_growth: float = 2.0
     interface: str = "direct"
     tune_kappa: bool = False
+    kappa_fallback: bool = True
     robust: bool = False
     gain_weight: float = 0.0
     tune_samples: int = 8

@@ -347,7 +347,64 @@ def design_classes(
     )
     stage["compose"] = compose_s + time.perf_counter() - t1
     design.wall_s = time.perf_counter() - t0
+    if _kappa_fallback_applies(design, settings, tune_samples):
+        design = _redesign_with_tuned_kappa(design, settings, log_fn)
     return design
+
+
+def _kappa_fallback_applies(
+    design: NetworkDesign, settings: RunSettings, tune_samples: int | None
+) -> bool:
+    """``design.kappa_fallback``: every subsystem certified, Theorem 3 not (one class)."""
+    return (
+        bool(getattr(settings, "kappa_fallback", False))
+        and tune_samples is None
+        and design.network.n_classes == 1
+        and not design.certificate.certified
+        and bool(design.ok().all())
+        and settings.data.source != "recorded"
+    )
+
+
+def _redesign_with_tuned_kappa(
+    first: NetworkDesign, settings: RunSettings, log_fn: Callable[[str], None] | None
+) -> NetworkDesign:
+    """Design again with every ``kappa_i`` chosen from the ``alpha1(kappa)`` curve.
+
+    Every subsystem holds its own certificate (Theorem 2) but the small-gain condition of
+    Theorem 3 fails at the configured ``kappa``: collecting more data cannot change that when
+    the data are exact (the SDP's optimum is data-independent), while a smaller decay rate
+    ``kappa_i`` buys a larger ``alpha1_i`` (eq. thm3). This is ``design.tune_kappa``, taken only
+    when needed; the first attempt stays in ``tuning["fallback"]``. The result is kept only
+    when it certifies the network, else the first attempt is returned (its failure reported).
+    """
+    msg = first.certificate.message
+    if log_fn:
+        log_fn(
+            f"every subsystem certified but Theorem 3 fails at kappa={settings.kappa:g} ({msg}); "
+            "designing again with kappa_i tuned from alpha1(kappa) (design.kappa_fallback=false "
+            "keeps the configured kappa)"
+        )
+    second = design_classes(
+        first.network, settings, tune_samples=int(settings.tune_samples), log_fn=log_fn
+    )
+    info = {
+        "kappa": float(settings.kappa),
+        "reason": msg,
+        "certified": bool(second.certificate.certified),
+        "first_wall_s": float(first.wall_s),
+    }
+    for key, v in first.stage_s.items():  # the time of both attempts counts
+        second.stage_s[key] = second.stage_s.get(key, 0.0) + v
+    second.wall_s += first.wall_s
+    if not second.certificate.certified:
+        if log_fn:
+            log_fn(f"tuned kappa_i do not certify the network either ({second.certificate.message})")
+        first.tuning = {**(second.tuning or {}), "fallback": info}
+        first.stage_s, first.wall_s = second.stage_s, second.wall_s
+        return first
+    second.tuning = {**(second.tuning or {}), "fallback": info}
+    return second
 
 
 def tune_kappa(network: Network, settings: RunSettings, *, n_samples: int = 8):

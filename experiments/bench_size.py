@@ -25,7 +25,9 @@ Usage::
 Columns: ``cert`` the fraction of subsystems certified and verified at the end, ``first`` in
 round 0, ``net`` whether Theorem 3's small-gain composition holds for the network, ``RT ms``
 the design time per subsystem (data, SDP, ISM, verification) over all rounds, ``SDP ms`` its
-Theorem-2 part, ``R0 ms`` round 0's wall time per subsystem (collection and design).
+Theorem-2 part, ``R0 ms`` round 0's wall time per subsystem (collection and design), ``wall
+ms`` the whole design's wall time per subsystem (with ``design.kappa_fallback``'s tuning and
+second design where Theorem 3 failed at the configured kappa: ``fallback`` yes).
 ``--N`` defaults to 100 so the per-shard costs of data collection are shared as in a real run.
 """
 
@@ -127,6 +129,8 @@ def one(name: str, n: int, N: int) -> dict:
         "sdp_ms": 1e3 * float(np.mean(sdp)),
         "r0_ms": 1e3 * m["rounds"][0]["wall_s"] / N,
         "wall_s": wall,
+        "wall_ms": 1e3 * m["design_wall_s"] / N,
+        "fallback": "fallback" in (m.get("tuning") or {}),
         "failures": [r["failures"] for r in m["rounds"] if r["failures"]],
     }
 
@@ -194,7 +198,7 @@ def main() -> None:
     logging.getLogger("ddism_lab").setLevel(logging.ERROR)
     print(
         f"{'family':12s} {'n':>3s} {'m':>3s} {'z':>3s} {'T':>4s} {'cert':>5s} {'first':>6s} "
-        f"{'net':>4s} {'rounds':>6s} {'RT ms':>8s} {'SDP ms':>8s} {'R0 ms':>8s}  failures"
+        f"{'net':>4s} {'rounds':>6s} {'RT ms':>8s} {'SDP ms':>8s} {'R0 ms':>8s} {'wall ms':>8s} {'fallback':>8s}  failures"
     )
     for n in args.sizes:
         for fam in args.families:
@@ -205,7 +209,8 @@ def main() -> None:
                 f"{r['family']:12s} {r['n']:3d} {r['m']:3d} {r['z']:3d} {r['T']:4d} "
                 f"{r['frac']:5.0%} {r['first']:6.0%} {'yes' if r['certified'] else 'no':>4s} "
                 f"{r['rounds']:6d} {r['rt_ms']:8.2f} "
-                f"{r['sdp_ms']:8.2f} {r['r0_ms']:8.2f}  {r['failures']}",
+                f"{r['sdp_ms']:8.2f} {r['r0_ms']:8.2f} {r['wall_ms']:8.2f} "
+                f"{'yes' if r['fallback'] else '':>8s}  {r['failures']}",
                 flush=True,
             )
         if args.naive:

@@ -64,3 +64,32 @@ def test_tuning_with_a_dictionary_longer_than_data_T():
     m = res.metrics
     assert m["z"] == 14 and m["certified"]
     assert m["tuning"]["kappa_min"] > 0
+
+
+def _strongly_coupled(*extra: str):
+    """8 paper subsystems on a ring coupled 70x the paper's weight: Theorem 3 fails at kappa=1."""
+    from conftest import compose
+
+    from ddism_lab.pipeline import run
+
+    cfg = compose(
+        ["experiment=smoke", "parallel=sequential", "logger=none", "sim.enabled=false",
+         "topology.weight=0.7", *extra]
+    )
+    return run(cfg)
+
+
+def test_kappa_fallback_certifies_what_kappa_1_cannot():
+    """Every subsystem certified, the small gain fails at kappa=1: the default tunes kappa_i
+    (no useless re-collection rounds of exact data), design.kappa_fallback=false keeps kappa."""
+    kept = _strongly_coupled("design.kappa_fallback=false")
+    assert not kept.metrics["certified"] and kept.metrics["n_failed"] == 0
+    assert len(kept.metrics["rounds"]) == 5  # the paper's rounds: more data cannot mend it
+    res = _strongly_coupled()
+    m = res.metrics
+    assert m["certified"] and m["n_failed"] == 0
+    fb = m["tuning"]["fallback"]
+    assert fb["kappa"] == 1.0 and fb["certified"] and "small-gain" in fb["reason"]
+    assert any("designing again with kappa_i tuned" in line for line in res.log)
+    # the certificate is Theorem 3 with the tuned kappa_i, re-checked on the returned numbers
+    assert np.all(res.certificate.Xi < 0)

@@ -89,6 +89,9 @@ class DesignSettings:
         plant's inputs); round 0 uses ``max(data.T, T_min)``.
     max_experiments : int
         Cap on the experiment pairs a re-collection may stack (``data.experiments``).
+    recollect_binding : bool
+        All verified, Theorem 3 fails: collect the binding ones again (False: exact data, where
+        it cannot help, and ``design.kappa_fallback`` follows).
     """
 
     iss: ISSSettings = field(default_factory=ISSSettings)
@@ -98,6 +101,7 @@ class DesignSettings:
     T_growth: float = 2.0
     T_min: int = 0
     max_experiments: int = 64
+    recollect_binding: bool = True
 
 
 @dataclass(frozen=True)
@@ -723,7 +727,8 @@ def run_algorithm1(
             break
         failed = np.flatnonzero(~ok)
         if failed.size == 0:
-            # all verified but the small-gain test fails: collect again for the binding ones
+            if not settings.recollect_binding:  # all verified, small gain fails: no re-collection
+                break
             failed = np.flatnonzero(cert.Xi >= 0)
         todo = failed.astype(np.int64)
         if todo.size == 0 or rnd == max(1, settings.max_rounds) - 1:
