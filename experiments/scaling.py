@@ -47,6 +47,7 @@ import argparse
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -347,6 +348,7 @@ def _cold_pair(out: Path, overrides: list[str], who: str, root: Path) -> list[di
     rows = []
     for label in ("cold", "warm"):
         run = out / label
+        shutil.rmtree(run, ignore_errors=True)  # a reused folder would append to its old log
         t_start = time.time()
         job, outer = sampled_job(
             f"hydra.run.dir={run}", *overrides, env=env, cwd=root, interval=0.2
