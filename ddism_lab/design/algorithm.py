@@ -563,8 +563,7 @@ def next_collection(
     return T_new, k_new, a_new
 
 
-#: statuses a worker collects again at once (:func:`collect_ahead`): a subsystem that fails
-#: its own checks makes the composition fail, so Algorithm 1 collects it again in any case
+#: statuses a worker collects again at once (:func:`collect_ahead`): its own checks failed
 AHEAD_STATUSES = tuple(
     s for s in Status if s not in (Status.CERTIFIED, Status.WORKER_LOST, Status.NOT_RUN)
 )
@@ -579,15 +578,11 @@ def collect_ahead(
 ) -> None:
     """Collect and design the next round of ``block``'s subsystems that failed, at once.
 
-    Algorithm 1 collects every subsystem that failed its own checks again (the composition
-    cannot hold without it), with the plan of :func:`next_collection`; a worker that knows
-    the failure can do it in the same task instead of waiting for the round's end. The
-    results go to ``block.ahead`` keyed by the plan; :func:`run_algorithm1` takes them where
-    its own plan for that round has the same key (else it collects as usual), so the numbers
-    are the ones the driver would have made: same data (seeded by subsystem and round), same
-    design. :data:`AHEAD_STATUSES` are the failures of a subsystem's own checks (the screen's
-    ``precision_limited`` is a quarter of the paper's tree in round 0); only while a next round
-    exists.
+    Algorithm 1 collects every subsystem that failed its own checks (:data:`AHEAD_STATUSES`)
+    again with the plan of :func:`next_collection`; a worker that knows the failure does it in
+    the same task. The results go to ``block.ahead`` keyed by the plan; :func:`run_algorithm1`
+    takes them where its own plan has the same key, so the numbers are the driver's (same
+    data, seeded by subsystem and round; same design). Only while a next round exists.
 
     ``design_next(rows, T, experiments, excitation_scale)`` collects and designs the given
     rows (positions in ``block``) for round ``block.round + 1``; it may itself look ahead.
