@@ -31,6 +31,7 @@ from ddism_lab.design.algorithm import (
     DesignBlock,
     collect_ahead,
     design_dataset,
+    first_collection,
     run_algorithm1,
 )
 from ddism_lab.design.compose import NetworkCertificate, NetworkCLF, check_small_gain
@@ -357,7 +358,7 @@ def _kappa_fallback_applies(
 ) -> bool:
     """``design.kappa_fallback``: every subsystem certified, Theorem 3 not (one class)."""
     return (
-        bool(getattr(settings, "kappa_fallback", False))
+        settings.kappa_fallback
         and tune_samples is None
         and design.network.n_classes == 1
         and not design.certificate.certified
@@ -399,7 +400,9 @@ def _redesign_with_tuned_kappa(
     second.wall_s += first.wall_s
     if not second.certificate.certified:
         if log_fn:
-            log_fn(f"tuned kappa_i do not certify the network either ({second.certificate.message})")
+            log_fn(
+                f"tuned kappa_i do not certify the network either ({second.certificate.message})"
+            )
         first.tuning = {**(second.tuning or {}), "fallback": info}
         first.stage_s, first.wall_s = second.stage_s, second.wall_s
         return first
@@ -424,12 +427,7 @@ def tune_kappa(network: Network, settings: RunSettings, *, n_samples: int = 8):
 
         ds = recorded_dataset(settings, network, idx)
     else:
-        # round 0's samples (T_min = z_i + m_i from ceil(T_min / data.T) experiment pairs)
-        data_s, T0 = settings.data, settings.data.T
-        if settings.design.T_min > T0:
-            k = min(-(-settings.design.T_min // T0), settings.design.max_experiments)
-            T1 = dataclasses.replace(data_s, T=settings.design.T_min)
-            data_s = CollectionPlan(k, 1.0).apply(T1)
+        data_s = round_data(settings.data, *first_collection(settings.data.T, settings.design))
         ds = collect_trajectories(plant, data_s, idx, D, Dn, seed=settings.seed, round_=10**6)
     curve = alpha1_curve(ds, network.dictionary, settings.design.iss, mu=settings.mu)
     rho = network.D_norm() ** 2 / settings.mu

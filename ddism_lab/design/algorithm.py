@@ -151,8 +151,7 @@ class DesignBlock:
     round: np.ndarray
     T: np.ndarray
     timings: dict[str, np.ndarray]
-    #: designs of the next round made at once by the worker (see :func:`collect_ahead`):
-    #: ``(key, block)`` with ``key = (T, experiments, excitation_scale)`` of that round's plan
+    #: next-round designs made at once by the worker (:func:`collect_ahead`): ``(plan key, block)``
     ahead: list = field(default_factory=list)
 
     @classmethod
@@ -468,11 +467,8 @@ def _design_dataset(
 
 
 def _prescreen(block, dictionary, Delta, E_x, gamma_bound, good, ism_g, ism_s):
-    """:func:`~ddism_lab.design.ism.precision_prescreen` on the rows ``good`` of a block.
-
-    Rows it rejects are marked ``precision_limited`` (Algorithm 1 collects them again, longer);
-    returns the kept rows of ``good`` and their ISM designs.
-    """
+    """:func:`~ddism_lab.design.ism.precision_prescreen` on rows ``good``: rejected rows are
+    ``precision_limited`` (collected again, longer); returns the kept rows and their ISM designs."""
     sc = block.scalars
     pre, eta, limit, drop = precision_prescreen(
         dictionary, Delta[good], E_x[good], sc["res_data"][good], ism_g, gamma_bound[good], ism_s
@@ -606,6 +602,12 @@ def collect_ahead(
         block.ahead.append((key, design_next(sel, *key)))
 
 
+def first_collection(T0: int, settings: DesignSettings) -> tuple[int, int]:
+    """Round 0's ``(T, experiments)``: ``max(data.T, T_min)`` samples in pairs of <= data.T."""
+    T = max(int(T0), int(settings.T_min))
+    return T, min(-(-T // max(int(T0), 1)), settings.max_experiments)
+
+
 def run_algorithm1(
     n_subsystems: int,
     collect_and_design: Callable[..., DesignBlock],
@@ -656,11 +658,8 @@ def run_algorithm1(
     reports: list[RoundReport] = []
     block: DesignBlock | None = None
     todo = np.arange(n_subsystems, dtype=np.int64)
-    T_start = max(int(T0), int(settings.T_min))
+    T_start, k0 = first_collection(T0, settings)
     T_next = np.full(n_subsystems, T_start, np.int64)
-    # T_min raises the number of samples, not the horizon: the samples beyond data.T come
-    # from further experiment pairs of (at most) data.T samples each (data.experiments)
-    k0 = min(-(-T_start // max(int(T0), 1)), settings.max_experiments)
     k_next = np.full(n_subsystems, k0, np.int64)
     a_next = np.ones(n_subsystems)
     cert = None
