@@ -236,7 +236,7 @@ def _scenario_workers(network: Network, settings: RunSettings) -> Iterator[Any]:
         pool.close()
 
 
-def _sim_design(design: NetworkDesign, settings: RunSettings) -> tuple[Any, Any]:
+def _sim_design(design: NetworkDesign) -> tuple[Any, Any]:
     """The block(s) and certificate the simulator takes."""
     one = design.network.n_classes == 1
     return (design.block if one else design.blocks), design.certificate
@@ -255,7 +255,7 @@ def _start_scenarios(pool: Any, design: NetworkDesign, settings: RunSettings) ->
     if not settings.sim.get("enabled", False):
         return
     pool.start(
-        design.network, *_sim_design(design, settings), settings.sim, seed=settings.seed,
+        design.network, *_sim_design(design), settings.sim, seed=settings.seed,
         ism_region=_ism_region(design, settings),
     )  # fmt: skip
 
@@ -275,6 +275,11 @@ class _Background:
         self.done: dict[str, dict] = {}
         self.figures: dict[str, Any] = {}  # figure stage -> future of its paths
         self._equivalent: Any = None
+        from ddism_lab.checks import CheckSettings
+
+        self._equivalent_on = pool is not None and bool(
+            CheckSettings.from_config(plain.get("checks")).equivalent.enabled
+        )
 
     def scenario_done(self, name: str, sm: dict, collector, sim, network_name: str) -> None:
         """A scenario ended: record it, draw its figures, start the equivalent check."""
@@ -293,12 +298,9 @@ class _Background:
                     scenario_figures, traj, self.out / "figures", meta=sm, which=(which,),
                     network_name=network_name, formats=sim.figure_formats,
                 )  # fmt: skip
-        from ddism_lab.checks import CheckSettings, equivalent_check
+        from ddism_lab.checks import equivalent_check
 
-        if (
-            self._equivalent is None
-            and CheckSettings.from_config(self.plain.get("checks")).equivalent.enabled
-        ):
+        if self._equivalent is None and self._equivalent_on:
             self._equivalent = self.pool.submit(
                 equivalent_check, self.design, self.settings, self.plain, self.out
             )
@@ -382,7 +384,7 @@ def _simulate(design: NetworkDesign, settings: RunSettings, out, rec, work: _Bac
     name = network.interconnection.name
     result = simulate_from_config(
         network,
-        *_sim_design(design, settings),
+        *_sim_design(design),
         settings.sim,
         seed=settings.seed,
         callbacks=sinks,
