@@ -129,9 +129,22 @@ def effective_jobs(n_jobs: int, n_tasks: int | None = None) -> int:
     return jobs
 
 
-def auto_shard_size(N: int, n_jobs: int) -> int:
-    """The shard size :func:`plan_shards` chooses for ``N`` subsystems (256..4096)."""
-    return int(np.clip(np.ceil(N / (2 * effective_jobs(n_jobs))), 256, 4096))
+def auto_shard_size(N: int, n_jobs: int, z: int | None = None) -> int:
+    """The automatic shard size for ``N`` subsystems: about 2 shards per worker, 256..4096.
+
+    The floor of 256 shares the vectorised collection's fixed cost per time step among
+    subsystems whose design takes about a millisecond (the paper's ``z = 9``). A subsystem's
+    design grows about like ``z^2`` (measured: 0.5 ms at ``z = 9``, 45 ms at ``z = 65``), so
+    with a dictionary of ``z`` terms the floor is ``256 (9 / z)^2`` (at least 8): a network of
+    100 ten-state subsystems then runs on every worker instead of in one shard.
+
+    Examples
+    --------
+    >>> auto_shard_size(100, 2), auto_shard_size(100, 2, z=65), auto_shard_size(10**5, 2)
+    (256, 25, 4096)
+    """
+    floor = 256 if z is None or z <= 9 else int(np.clip(256 * (9 / z) ** 2, 8, 256))
+    return int(np.clip(np.ceil(N / (2 * effective_jobs(n_jobs))), floor, 4096))
 
 
 # ------------------------------------------------------------------------------ memory bound
@@ -194,7 +207,7 @@ def estimate_design_memory(
     """
     N, n, m, z, T = (max(1, int(v)) for v in (N, n, m, z, T))
     wide = 16 if extended else 8
-    S = min(N, shard_size if shard_size else auto_shard_size(N, n_jobs))
+    S = min(N, shard_size if shard_size else auto_shard_size(N, n_jobs, z))
     per_sub = T * (8 * (2 * n + 2 * m) + wide * (2 * n + 2 * z)) * 2
     shards_in_flight = min(effective_jobs(n_jobs), -(-N // S))
     held = N * 8 * (n * n + 3 * m * n + 40) * 3 + N * 16

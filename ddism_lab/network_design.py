@@ -37,6 +37,7 @@ from ddism_lab.design.algorithm import (
 from ddism_lab.design.compose import NetworkCertificate, NetworkCLF, check_small_gain
 from ddism_lab.design.status import Status
 from ddism_lab.dictionary import Dictionary
+from ddism_lab.metrics import auto_shard_size
 from ddism_lab.network import Network
 from ddism_lab.parallel import execute, plan_shards
 from ddism_lab.plant import Plant, PlantSpec
@@ -228,7 +229,10 @@ def design_network(
     def collect_and_design(idx: np.ndarray, rnd: int, T: int, plan=None) -> DesignBlock:
         k, a = (1, 1.0) if plan is None else (plan.experiments, plan.excitation_scale)
         data_s = round_data(settings.data, T, k, a)
-        shards = plan_shards(idx, settings.parallel.n_jobs, settings.parallel.shard_size)
+        # heavy subsystems (large dictionaries) get smaller shards, so that every worker has some
+        jobs = settings.parallel.n_jobs
+        size = settings.parallel.shard_size or auto_shard_size(idx.size, jobs, z)
+        shards = plan_shards(idx, jobs, size)
         tasks = []
         for sh in shards:
             D, Dn = network.coupling_for(sh)
@@ -319,6 +323,11 @@ def design_classes(
     if tune_samples is not None and network.n_classes > 1:
         raise ValueError("design.tune_kappa is not supported with classes (tune per class)")
     t0 = time.perf_counter()
+    predicted, probe = None, None
+    if _fallback_enabled(network, settings, tune_samples):
+        probe, predicted = _predicted_fallback(network, settings, log_fn)
+        if predicted is not None and predicted.certificate.certified:
+            return predicted
     blocks, reports, lost = [], [], []
     stage: dict[str, float] = {}
     compose_s = 0.0
@@ -348,9 +357,48 @@ def design_classes(
     )
     stage["compose"] = compose_s + time.perf_counter() - t1
     design.wall_s = time.perf_counter() - t0
-    if _kappa_fallback_applies(design, settings, tune_samples):
-        design = _redesign_with_tuned_kappa(design, settings, log_fn)
+    if probe is not None and predicted is None:
+        stage["kappa_probe"] = probe.wall_s
+    if predicted is not None:  # the tuned kappa_i were tried first and did not certify
+        design.tuning = predicted.tuning
+        for key, v in predicted.stage_s.items():
+            design.stage_s[key] = design.stage_s.get(key, 0.0) + v
+    elif _kappa_fallback_applies(design, settings, tune_samples):
+        design = _redesign_with_tuned_kappa(design, settings, probe, log_fn)
     return design
+
+
+def _predicted_fallback(
+    network: Network, settings: RunSettings, log_fn: Callable[[str], None] | None
+) -> tuple[SmallGainProbe, NetworkDesign | None]:
+    """``design.kappa_fallback`` before the design: :func:`probe_small_gain` predicts Theorem 3
+    at the configured ``kappa``; where it fails, the network is designed with tuned ``kappa_i``
+    at once (None where the prediction holds, or the tuning is impossible)."""
+    s = network.classes[0].settings or settings
+    probe = probe_small_gain(network.class_view(0), s, int(s.tune_samples))
+    if not probe.fails:
+        return probe, None
+    if log_fn:
+        log_fn(
+            f"Theorem 3 at kappa={s.kappa:g}: {probe.message}; designing with kappa_i tuned "
+            "from alpha1(kappa) (design.kappa_fallback=false keeps the configured kappa)"
+        )
+    design = _design_tuned(network, s, probe, log_fn)
+    if design is None:
+        return probe, None
+    info = {
+        "kappa": float(s.kappa),
+        "reason": probe.message,
+        "predicted": True,
+        "certified": bool(design.certificate.certified),
+    }
+    design.tuning = {**(design.tuning or {}), "fallback": info}
+    if not design.certificate.certified and log_fn:
+        log_fn(
+            f"tuned kappa_i do not certify the network ({design.certificate.message}); "
+            f"designing with kappa={s.kappa:g}"
+        )
+    return probe, design
 
 
 def _kappa_fallback_applies(
@@ -358,26 +406,97 @@ def _kappa_fallback_applies(
 ) -> bool:
     """``design.kappa_fallback``: every subsystem certified, Theorem 3 not (one class)."""
     return (
-        settings.kappa_fallback
-        and tune_samples is None
-        and design.network.n_classes == 1
+        _fallback_enabled(design.network, settings, tune_samples)
         and not design.certificate.certified
         and bool(design.ok().all())
+    )
+
+
+def _fallback_enabled(network: Network, settings: RunSettings, tune_samples: int | None) -> bool:
+    return (
+        settings.kappa_fallback
+        and tune_samples is None
+        and network.n_classes == 1
         and settings.data.source != "recorded"
     )
 
 
+@dataclass
+class SmallGainProbe:
+    """Theorem 3 at the configured ``kappa``, predicted from a few subsystems before the design.
+
+    Attributes
+    ----------
+    index : ndarray
+        The sampled subsystems (the tuner's samples and the one with the largest inflow).
+    alpha1 : ndarray
+        Their Theorem-2 ``alpha1`` at the configured ``kappa`` (NaN where infeasible).
+    Xi : ndarray
+        Their eq. ``comp con`` terms ``-kappa + inflow_j / alpha1_j``.
+    fails : bool
+        Every sample is feasible and some ``Xi_j >= 0``: the network's composition would fail.
+    message : str
+    """
+
+    index: np.ndarray
+    alpha1: np.ndarray
+    Xi: np.ndarray
+    fails: bool
+    message: str
+    dataset: Any = None
+    sampler: Any = None
+    wall_s: float = 0.0
+
+
+def probe_small_gain(network: Network, settings: RunSettings, n_samples: int) -> SmallGainProbe:
+    """Solve Theorem 2 for ``n_samples`` subsystems (plus the largest inflow) at ``kappa``.
+
+    With exact data the SDP's optimum does not depend on the data, so the samples' ``Xi_j``
+    are the design's: where one is ``>= 0`` the full design at this ``kappa`` would certify
+    every subsystem and still fail Theorem 3, and ``design.kappa_fallback`` tunes ``kappa_i``
+    first instead of after a wasted design. The data come from the tuner's own seed stream
+    (round 10**6) and are reused by its search.
+    """
+    from ddism_lab.design.tuning import alpha1_sampler
+
+    t0 = time.perf_counter()
+    N = network.n_subsystems
+    rho = network.D_norm() ** 2 / settings.mu
+    inflow = network.interconnection.out_sum(rho)
+    idx = np.linspace(0, N - 1, min(n_samples, N)).astype(np.int64)
+    idx = np.unique(np.append(idx, int(np.argmax(inflow))))
+    ds = _tuning_dataset(network, settings, idx)
+    sampler = alpha1_sampler(ds, network.dictionary, settings.design.iss, mu=settings.mu)
+    a1 = sampler(settings.kappa, np.arange(idx.size))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Xi = -settings.kappa + inflow[idx] / a1
+    fails = bool(np.isfinite(a1).all() and (a1 > 0).all() and (Xi >= 0).any())
+    msg = ""
+    if fails:
+        j = int(np.argmax(Xi))
+        msg = (
+            f"predicted from {idx.size} subsystems' data: Xi_{int(idx[j])} = {Xi[j]:.4g} >= 0 "
+            f"(alpha1 = {a1[j]:.4g}, inflow = {inflow[idx[j]]:.4g}); the small-gain condition "
+            "would fail"
+        )
+    return SmallGainProbe(idx, a1, Xi, fails, msg, ds, sampler, time.perf_counter() - t0)
+
+
 def _redesign_with_tuned_kappa(
-    first: NetworkDesign, settings: RunSettings, log_fn: Callable[[str], None] | None
+    first: NetworkDesign,
+    settings: RunSettings,
+    probe: SmallGainProbe | None,
+    log_fn: Callable[[str], None] | None,
 ) -> NetworkDesign:
     """Design again with every ``kappa_i`` chosen from the ``alpha1(kappa)`` curve.
 
     Every subsystem holds its own certificate (Theorem 2) but the small-gain condition of
     Theorem 3 fails at the configured ``kappa``: collecting more data cannot change that when
     the data are exact (the SDP's optimum is data-independent), while a smaller decay rate
-    ``kappa_i`` buys a larger ``alpha1_i`` (eq. thm3). This is ``design.tune_kappa``, taken only
-    when needed; the first attempt stays in ``tuning["fallback"]``. The result is kept only
-    when it certifies the network, else the first attempt is returned (its failure reported).
+    ``kappa_i`` buys a larger ``alpha1_i`` (eq. thm3). This is ``design.tune_kappa`` (with the
+    curve searched, :func:`ddism_lab.design.tuning.alpha1_search`), taken only when needed; the
+    first attempt stays in ``tuning["fallback"]``. The result is kept only when it certifies
+    the network, else the first attempt is returned (its failure reported).
     """
     msg = first.certificate.message
     if log_fn:
@@ -386,12 +505,19 @@ def _redesign_with_tuned_kappa(
             "designing again with kappa_i tuned from alpha1(kappa) (design.kappa_fallback=false "
             "keeps the configured kappa)"
         )
-    second = design_classes(
-        first.network, settings, tune_samples=int(settings.tune_samples), log_fn=log_fn
-    )
+    counted = probe is not None  # its time is in the first attempt's
+    if probe is None:
+        probe = probe_small_gain(first.network, settings, int(settings.tune_samples))
+    second = _design_tuned(first.network, settings, probe, log_fn)
+    if second is not None and counted:
+        second.stage_s.pop("kappa_probe", None)
+        second.wall_s -= probe.wall_s
+    if second is None:
+        return first
     info = {
         "kappa": float(settings.kappa),
         "reason": msg,
+        "predicted": False,
         "certified": bool(second.certificate.certified),
         "first_wall_s": float(first.wall_s),
     }
@@ -410,25 +536,89 @@ def _redesign_with_tuned_kappa(
     return second
 
 
+def _design_tuned(
+    network: Network,
+    settings: RunSettings,
+    probe: SmallGainProbe,
+    log_fn: Callable[[str], None] | None,
+) -> NetworkDesign | None:
+    """The network designed with ``kappa_i`` searched on the probe's samples (None: no kappa
+    on the grid is feasible for them)."""
+    view = network.class_view(0)
+    try:
+        kappa, tuning = _searched_kappa(view, settings, probe)
+    except ValueError as exc:
+        if log_fn:
+            log_fn(f"kappa_i cannot be tuned ({exc}); keeping kappa={settings.kappa:g}")
+        return None
+    if log_fn:
+        log_fn(f"tuned kappa_i in [{kappa.min():.4g}, {kappa.max():.4g}]")
+    t0 = time.perf_counter()
+    block, _, rep, extra = design_network(view, settings, kappa=kappa, log_fn=log_fn)
+    design = NetworkDesign(network, [block], None, [rep], [  # type: ignore[arg-type]
+        {"class": network.classes[0].name, **x} for x in extra["lost_shards"]
+    ], {k: float(v.sum()) for k, v in block.timings.items()}, 0.0, tuning)
+    t1 = time.perf_counter()
+    g = design.global_scalar
+    design.certificate = check_small_gain(
+        network.interconnection, g("kappa"), g("rho"), g("alpha1"), g("alpha2"), design.ok()
+    )
+    design.stage_s["compose"] = extra["compose_s"] + time.perf_counter() - t1
+    design.stage_s["kappa_probe"] = probe.wall_s
+    design.stage_s["kappa_search"] = tuning["search_s"]
+    design.wall_s = time.perf_counter() - t0 + probe.wall_s + tuning["search_s"]
+    return design
+
+
+def _searched_kappa(network: Network, settings: RunSettings, probe: SmallGainProbe):
+    """``kappa_i`` from :func:`ddism_lab.design.tuning.alpha1_search` on the probe's data."""
+    from ddism_lab.design.tuning import alpha1_search, choose_kappa
+
+    t0 = time.perf_counter()
+    rho = network.D_norm() ** 2 / settings.mu
+    inflow = network.interconnection.out_sum(rho)
+    a1 = np.where(np.isfinite(probe.alpha1), probe.alpha1, np.inf)
+    # the samples agree to 4 digits at the configured kappa (exact data: the SDP's optimum does
+    # not depend on the data, they differ by the solver's tolerance): one curve, the lead's
+    same = bool(np.isfinite(a1).all() and np.ptp(a1) <= 1e-4 * np.max(np.abs(a1)))
+    curve = alpha1_search(
+        probe.sampler, probe.index.size, inflow, lead=int(np.argmin(a1)), confirm=not same
+    )
+    kappa = choose_kappa(curve, inflow, mu=1.0)
+    solved = np.isfinite(curve.alpha1)
+    return kappa, {
+        "curve": {"kappa": curve.kappa[solved].tolist(), "alpha1": curve.alpha1[solved].tolist()},
+        "kappa_min": float(kappa.min()),
+        "kappa_max": float(kappa.max()),
+        "search_s": time.perf_counter() - t0,
+        "samples_agree": same,
+    }
+
+
+def _tuning_dataset(network: Network, settings: RunSettings, idx: np.ndarray):
+    """The tuner's data for subsystems ``idx`` (its own seed stream, round 10**6)."""
+    if settings.data.source == "recorded":
+        from ddism_lab.recorded import recorded_dataset
+
+        return recorded_dataset(settings, network, idx)
+    D, Dn = network.coupling_for(idx)
+    data_s = round_data(settings.data, *first_collection(settings.data.T, settings.design))
+    plant = Plant(network.plant)
+    return collect_trajectories(plant, data_s, idx, D, Dn, seed=settings.seed, round_=10**6)
+
+
 def tune_kappa(network: Network, settings: RunSettings, *, n_samples: int = 8):
     """Per-subsystem ``kappa_i`` maximising the small-gain margin (see ``design.tuning``).
 
     ``alpha1(kappa)`` is sampled from the SDPs of ``n_samples`` subsystems' data (collected
-    with a separate seed stream, round -1), then every ``kappa_j`` is chosen from its inflow.
+    with a separate seed stream, round -1) on the whole grid, then every ``kappa_j`` is chosen
+    from its inflow.
     """
     from ddism_lab.design.tuning import alpha1_curve, choose_kappa
 
     N = network.n_subsystems
     idx = np.unique(np.linspace(0, N - 1, min(n_samples, N)).astype(np.int64))
-    D, Dn = network.coupling_for(idx)
-    plant = Plant(network.plant)
-    if settings.data.source == "recorded":
-        from ddism_lab.recorded import recorded_dataset
-
-        ds = recorded_dataset(settings, network, idx)
-    else:
-        data_s = round_data(settings.data, *first_collection(settings.data.T, settings.design))
-        ds = collect_trajectories(plant, data_s, idx, D, Dn, seed=settings.seed, round_=10**6)
+    ds = _tuning_dataset(network, settings, idx)
     curve = alpha1_curve(ds, network.dictionary, settings.design.iss, mu=settings.mu)
     rho = network.D_norm() ** 2 / settings.mu
     inflow = network.interconnection.out_sum(rho)

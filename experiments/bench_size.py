@@ -2,7 +2,7 @@
 
 Three plant families with the full degree-2 polynomial dictionary (z = n + n(n+1)/2, up to 65
 at n = 10), each run through ``compose`` + ``pipeline.run`` with the defaults on a small ring
-(design only, in-process so the per-subsystem time is the design's own):
+(design only; on 2 worker processes started beforehand, ``--jobs 1`` in-process on one core):
 
 ``chain``
     a chain of integrators ``x_k' = x_{k+1}`` whose two last (actuated, m = 2) rows carry
@@ -26,8 +26,8 @@ Columns: ``cert`` the fraction of subsystems certified and verified at the end, 
 round 0, ``net`` whether Theorem 3's small-gain composition holds for the network, ``RT ms``
 the design time per subsystem (data, SDP, ISM, verification) over all rounds, ``SDP ms`` its
 Theorem-2 part, ``R0 ms`` round 0's wall time per subsystem (collection and design), ``wall
-ms`` the whole design's wall time per subsystem (with ``design.kappa_fallback``'s tuning and
-second design where Theorem 3 failed at the configured kappa: ``fallback`` yes).
+ms`` the whole design's wall time per subsystem (with ``design.kappa_fallback``'s probe, and
+its kappa search where Theorem 3 would fail at the configured kappa: ``fallback`` yes).
 ``--N`` defaults to 100 so the per-shard costs of data collection are shared as in a real run.
 """
 
@@ -98,12 +98,23 @@ def family(name: str, n: int, seed: int = 0) -> list[str]:
     return [*ov, *poly, f"+dictionary.extra_terms={_list(extra)}"]
 
 
-def one(name: str, n: int, N: int) -> dict:
+def _parallel(jobs: int) -> list[str]:
+    return ["parallel=sequential"] if jobs <= 1 else [f"parallel.n_jobs={jobs}", "parallel.progress=false"]
+
+
+def warm_workers(jobs: int) -> None:
+    """Start (and warm) the design's worker processes, as a run that has already begun has."""
+    if jobs > 1:
+        run(compose(["experiment=smoke", f"topology.n_subsystems={4 * jobs}", "parallel.shard_size=2",
+                     *_parallel(jobs), "logger=none", "sim.enabled=false"]))  # fmt: skip
+
+
+def one(name: str, n: int, N: int, jobs: int = 2) -> dict:
     ov = [
         "experiment=smoke",
         f"topology.n_subsystems={N}",
         "topology.pattern=null",
-        "parallel=sequential",
+        *_parallel(jobs),
         "logger=none",
         "sim.enabled=false",
         *family(name, n, seed=100 + n),
@@ -191,11 +202,15 @@ def main() -> None:
     )
     ap.add_argument("--families", nargs="+", default=["chain", "oscillators", "random"])
     ap.add_argument("--naive", type=int, default=3, help="subsystems of the naive baseline")
+    ap.add_argument(
+        "--jobs", type=int, default=2, help="design workers (1: in-process, one core)"
+    )
     ap.add_argument("--sim", action="store_true", help="only the simulation kernel's compile/rate")
     args = ap.parse_args()
     if args.sim:
         return sim_sizes(args.sizes, args.families)
     logging.getLogger("ddism_lab").setLevel(logging.ERROR)
+    warm_workers(args.jobs)
     print(
         f"{'family':12s} {'n':>3s} {'m':>3s} {'z':>3s} {'T':>4s} {'cert':>5s} {'first':>6s} "
         f"{'net':>4s} {'rounds':>6s} {'RT ms':>8s} {'SDP ms':>8s} {'R0 ms':>8s} {'wall ms':>8s} {'fallback':>8s}  failures"
@@ -204,7 +219,7 @@ def main() -> None:
         for fam in args.families:
             if fam == "oscillators" and n % 2:
                 continue
-            r = one(fam, n, args.N)
+            r = one(fam, n, args.N, args.jobs)
             print(
                 f"{r['family']:12s} {r['n']:3d} {r['m']:3d} {r['z']:3d} {r['T']:4d} "
                 f"{r['frac']:5.0%} {r['first']:6.0%} {'yes' if r['certified'] else 'no':>4s} "

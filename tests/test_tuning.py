@@ -80,8 +80,9 @@ def _strongly_coupled(*extra: str):
 
 
 def test_kappa_fallback_certifies_what_kappa_1_cannot():
-    """Every subsystem certified, the small gain fails at kappa=1: the default tunes kappa_i
-    (no useless re-collection rounds of exact data), design.kappa_fallback=false keeps kappa."""
+    """Every subsystem certified, the small gain fails at kappa=1: the default predicts it from
+    a few subsystems and designs once with tuned kappa_i (no useless re-collection rounds of
+    exact data, no wasted design at kappa=1); design.kappa_fallback=false keeps kappa."""
     kept = _strongly_coupled("design.kappa_fallback=false")
     assert not kept.metrics["certified"] and kept.metrics["n_failed"] == 0
     assert len(kept.metrics["rounds"]) == 5  # the paper's rounds: more data cannot mend it
@@ -89,7 +90,34 @@ def test_kappa_fallback_certifies_what_kappa_1_cannot():
     m = res.metrics
     assert m["certified"] and m["n_failed"] == 0
     fb = m["tuning"]["fallback"]
-    assert fb["kappa"] == 1.0 and fb["certified"] and "small-gain" in fb["reason"]
-    assert any("designing again with kappa_i tuned" in line for line in res.log)
+    assert fb["kappa"] == 1.0 and fb["certified"] and fb["predicted"]
+    assert "small-gain condition would fail" in fb["reason"]
+    assert any("designing with kappa_i tuned" in line for line in res.log)
+    assert len(m["rounds"]) == 1  # one design, at the tuned kappa_i
     # the certificate is Theorem 3 with the tuned kappa_i, re-checked on the returned numbers
     assert np.all(res.certificate.Xi < 0)
+    # the searched curve picks what the exhaustive one (design.tune_kappa) picks
+    full = _strongly_coupled("design.tune_kappa=true")
+    assert m["tuning"]["kappa_min"] == full.metrics["tuning"]["kappa_min"]
+    assert len(m["tuning"]["curve"]["kappa"]) < len(full.metrics["tuning"]["curve"]["kappa"]) / 2
+
+
+def test_kappa_fallback_after_a_design_the_probe_did_not_foresee(monkeypatch):
+    """Where the prediction passes but the design fails Theorem 3, the network is designed
+    again with tuned kappa_i (the first attempt's time counted)."""
+    from ddism_lab import network_design
+
+    real = network_design.probe_small_gain
+
+    def optimistic(*a, **k):
+        probe = real(*a, **k)
+        probe.fails = False
+        return probe
+
+    monkeypatch.setattr(network_design, "probe_small_gain", optimistic)
+    res = _strongly_coupled()
+    m = res.metrics
+    assert m["certified"] and not m["tuning"]["fallback"]["predicted"]
+    assert "small-gain" in m["tuning"]["fallback"]["reason"]
+    assert any("designing again with kappa_i tuned" in line for line in res.log)
+    assert m["design_wall_s"] >= m["tuning"]["fallback"]["first_wall_s"]

@@ -18,4 +18,4 @@ spectral_rule: auto        # auto | always | off: usable certificates, |lambda(F
 step: null                 # s; null = max(sim.dt, sim.control_period), the step the closed loop runs at
 step_fraction: 0.2         # nu: fastest data-based closed-loop mode |lambda| <= nu / step (explicit Euler needs < 2)
 T_min: null                # null = z_i + m_i (Lemma 1: [Delta; U] of full row rank); Algorithm 1 starts at max(data.T, T_min)
-kappa_fallback: true       # every subsystem certified but Theorem 3 fails: design again with kappa_i tuned from alpha1(kappa) (as design.tune_kappa); false keeps kappa
+kappa_fallback: true       # Theorem 3 fails at kappa (predicted from tune_samples subsystems before the design, or seen after it with every subsystem certified): design with kappa_i tuned from a search of alpha1(kappa); false keeps kappa
