@@ -319,7 +319,27 @@ def design_classes(
         ``alpha1(kappa)`` curve first (:func:`tune_kappa`; one class only).
     log_fn : callable, optional
         Receives one line per class and per Algorithm-1 round.
+
+    Notes
+    -----
+    The work done in this process (the probe, the kappa search, ``parallel=sequential``
+    shards) runs with one BLAS thread: its matrices are small stacks, and OpenBLAS's threads
+    on shared cores made the batched SVDs of a 10-state shard 2.4x to 100x slower (measured
+    under different loads); the worker processes have one thread each already.
     """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _design_classes(network, settings, tune_samples=tune_samples, log_fn=log_fn)
+
+
+def _design_classes(
+    network: Network,
+    settings: RunSettings,
+    *,
+    tune_samples: int | None = None,
+    log_fn: Callable[[str], None] | None = None,
+) -> NetworkDesign:
     if tune_samples is not None and network.n_classes > 1:
         raise ValueError("design.tune_kappa is not supported with classes (tune per class)")
     t0 = time.perf_counter()
