@@ -47,20 +47,32 @@ def alpha1_sampler(dataset, dictionary, settings: ISSSettings, *, mu: float = 1.
     at ``kappa`` and returns their ``alpha1`` (NaN where infeasible), shape ``(len(rows),)``.
     """
     Delta, E = data_matrices(dictionary, dataset.X, dataset.Xdot, dataset.DW())
+    # data that left the float range (a trajectory that blew up) have no SDP: NaN
+    finite = np.isfinite(Delta).all(axis=(1, 2)) & np.isfinite(E).all(axis=(1, 2))
+    finite &= np.isfinite(dataset.U).all(axis=(1, 2))
 
     def alpha1(kappa: float, rows) -> np.ndarray:
         rows = np.atleast_1d(np.asarray(rows, np.int64))
-        b = solve_iss_batch(
-            Delta[rows],
-            E[rows],
-            dataset.U[rows],
-            n=dataset.n_states,
-            kappa=np.full(rows.size, float(kappa)),
-            mu=np.full(rows.size, float(mu)),
-            D_norm=np.asarray(dataset.D_norm)[rows],
-            settings=settings,
-        )
-        return np.asarray(b.alpha1, float)
+        out = np.full(rows.size, np.nan)
+        good = finite[rows]
+        r = rows[good]
+        if r.size == 0:
+            return out
+        try:
+            b = solve_iss_batch(
+                Delta[r],
+                E[r],
+                dataset.U[r],
+                n=dataset.n_states,
+                kappa=np.full(r.size, float(kappa)),
+                mu=np.full(r.size, float(mu)),
+                D_norm=np.asarray(dataset.D_norm)[r],
+                settings=settings,
+            )
+        except (np.linalg.LinAlgError, ValueError, ArithmeticError):
+            return out  # degenerate data (e.g. rank-deficient to the SVD's limits): no SDP
+        out[good] = b.alpha1
+        return out
 
     return alpha1
 
