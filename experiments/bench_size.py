@@ -55,13 +55,15 @@ def _list(items) -> str:
     return "[" + ",".join("'" + s + "'" for s in items) + "]"
 
 
-def family(name: str, n: int, seed: int = 0) -> list[str]:
-    """Hydra overrides of a plant family at size ``n``."""
+def family(name: str, n: int, seed: int = 0, m: int | None = None) -> list[str]:
+    """Hydra overrides of a plant family at size ``n`` (``m``: the chain's inputs, default 2)."""
     poly = ["dictionary=polynomial", "dictionary.degree=2"]
     if name == "chain":
-        m = min(2, n)
-        f = [f"x{k + 2}" for k in range(n - 2)]
-        f += [f"x{n} + x1*x2", f"-x{n - 1} + x1**2 + x{n}**2"] if n > 1 else []
+        m = min(2, n) if m is None else m
+        # unactuated rows x_k' = x_{k+1}; actuated rows carry the quadratic terms (matched)
+        f = [f"x{k + 2}" for k in range(n - m)]
+        f += [f"x{j + 1} + x1*x2" for j in range(n - m + 1, n)]
+        f += [f"-x{max(n - 1, 1)} + x1**2 + x{n}**2"]
         B = [[0.0] * m for _ in range(n - m)] + np.eye(m).tolist()
         gamma = ["0.5*sin(10*t)"] + ["0"] * (m - 1)
         return [
@@ -109,7 +111,7 @@ def warm_workers(jobs: int) -> None:
                      *_parallel(jobs), "logger=none", "sim.enabled=false"]))  # fmt: skip
 
 
-def one(name: str, n: int, N: int, jobs: int = 2) -> dict:
+def one(name: str, n: int, N: int, jobs: int = 2, m: int | None = None) -> dict:
     ov = [
         "experiment=smoke",
         f"topology.n_subsystems={N}",
@@ -117,7 +119,7 @@ def one(name: str, n: int, N: int, jobs: int = 2) -> dict:
         *_parallel(jobs),
         "logger=none",
         "sim.enabled=false",
-        *family(name, n, seed=100 + n),
+        *family(name, n, seed=100 + n, m=m),
     ]
     cfg = compose(ov)
     t0 = time.perf_counter()
@@ -205,6 +207,9 @@ def main() -> None:
     ap.add_argument(
         "--jobs", type=int, default=2, help="design workers (1: in-process, one core)"
     )
+    ap.add_argument(
+        "--inputs", action="store_true", help="the chain with every m = 1..n inputs at each n"
+    )
     ap.add_argument("--sim", action="store_true", help="only the simulation kernel's compile/rate")
     args = ap.parse_args()
     if args.sim:
@@ -219,15 +224,8 @@ def main() -> None:
         for fam in args.families:
             if fam == "oscillators" and n % 2:
                 continue
-            r = one(fam, n, args.N, args.jobs)
-            print(
-                f"{r['family']:12s} {r['n']:3d} {r['m']:3d} {r['z']:3d} {r['T']:4d} "
-                f"{r['frac']:5.0%} {r['first']:6.0%} {'yes' if r['certified'] else 'no':>4s} "
-                f"{r['rounds']:6d} {r['rt_ms']:8.2f} "
-                f"{r['sdp_ms']:8.2f} {r['r0_ms']:8.2f} {r['wall_ms']:8.2f} "
-                f"{'yes' if r['fallback'] else '':>8s}  {r['failures']}",
-                flush=True,
-            )
+            for m in range(1, n + 1) if (args.inputs and fam == "chain") else [None]:
+                row(one(fam, n, args.N, args.jobs, m))
         if args.naive:
             b = naive(n, args.naive)
             print(
@@ -235,6 +233,18 @@ def main() -> None:
                 f"{'':6s} {'':4s} {'':6s} {b['naive_ms']:8.2f}",
                 flush=True,
             )
+
+
+def row(r: dict) -> None:
+    """One line of the table."""
+    print(
+        f"{r['family']:12s} {r['n']:3d} {r['m']:3d} {r['z']:3d} {r['T']:4d} "
+        f"{r['frac']:5.0%} {r['first']:6.0%} {'yes' if r['certified'] else 'no':>4s} "
+        f"{r['rounds']:6d} {r['rt_ms']:8.2f} "
+        f"{r['sdp_ms']:8.2f} {r['r0_ms']:8.2f} {r['wall_ms']:8.2f} "
+        f"{'yes' if r['fallback'] else '':>8s}  {r['failures']}",
+        flush=True,
+    )
 
 
 def sim_sizes(sizes, families, *, n_design: int = 4, N: int = 200, horizon: float = 0.2) -> None:
