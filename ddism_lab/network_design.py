@@ -456,6 +456,13 @@ class SmallGainProbe:
     fails : bool
         Every sample is feasible and some ``Xi_j >= 0``: the network's composition would fail.
     message : str
+        Why it fails (empty when it does not).
+    dataset : Dataset
+        The samples' data (the tuner's seed stream).
+    sampler : callable
+        ``alpha1(kappa, rows)`` on those data (:func:`ddism_lab.design.tuning.alpha1_sampler`).
+    wall_s : float
+        Seconds the probe took.
     """
 
     index: np.ndarray
@@ -529,11 +536,11 @@ def _redesign_with_tuned_kappa(
     if probe is None:
         probe = probe_small_gain(first.network, settings, int(settings.tune_samples))
     second = _design_tuned(first.network, settings, probe, log_fn)
-    if second is not None and counted:
-        second.stage_s.pop("kappa_probe", None)
-        second.wall_s -= probe.wall_s
     if second is None:
         return first
+    if counted:
+        second.stage_s.pop("kappa_probe", None)
+        second.wall_s -= probe.wall_s
     info = {
         "kappa": float(settings.kappa),
         "reason": msg,
@@ -575,9 +582,9 @@ def _design_tuned(
         log_fn(f"tuned kappa_i in [{kappa.min():.4g}, {kappa.max():.4g}]")
     t0 = time.perf_counter()
     block, _, rep, extra = design_network(view, settings, kappa=kappa, log_fn=log_fn)
-    design = NetworkDesign(network, [block], None, [rep], [  # type: ignore[arg-type]
-        {"class": network.classes[0].name, **x} for x in extra["lost_shards"]
-    ], {k: float(v.sum()) for k, v in block.timings.items()}, 0.0, tuning)
+    lost = [{"class": network.classes[0].name, **x} for x in extra["lost_shards"]]
+    stage = {k: float(v.sum()) for k, v in block.timings.items()}
+    design = NetworkDesign(network, [block], None, [rep], lost, stage, 0.0, tuning)  # type: ignore[arg-type]
     t1 = time.perf_counter()
     g = design.global_scalar
     design.certificate = check_small_gain(
@@ -631,8 +638,8 @@ def tune_kappa(network: Network, settings: RunSettings, *, n_samples: int = 8):
     """Per-subsystem ``kappa_i`` maximising the small-gain margin (see ``design.tuning``).
 
     ``alpha1(kappa)`` is sampled from the SDPs of ``n_samples`` subsystems' data (collected
-    with a separate seed stream, round -1) on the whole grid, then every ``kappa_j`` is chosen
-    from its inflow.
+    with a separate seed stream, round 10**6) on the whole grid, then every ``kappa_j`` is
+    chosen from its inflow.
     """
     from ddism_lab.design.tuning import alpha1_curve, choose_kappa
 
