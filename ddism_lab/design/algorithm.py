@@ -30,6 +30,7 @@ from ddism_lab.design.iss import (
     check_data_batch,
     data_matrices,
     in_region,
+    pinv_from_svd,
     refine_gains,
     solve_iss_batch,
 )
@@ -323,7 +324,8 @@ def _design_dataset(
     # for the refinement of G, K_i = U G and F_i = E G (see refine_gains)
     extended = Delta_x.dtype != np.float64
     Delta, E = Delta_x.astype(float, copy=False), E_x.astype(float, copy=False)
-    st, msgs, diag = check_data_batch(Delta, Deltabar, dataset.U, E, Ebar, settings.iss)
+    fac: dict = {}  # thin SVDs of the checks, reused by the least squares below
+    st, msgs, diag = check_data_batch(Delta, Deltabar, dataset.U, E, Ebar, settings.iss, fac)
     for k, v in diag.items():
         sc[k][:] = v
     block.status[:] = st
@@ -341,13 +343,17 @@ def _design_dataset(
         dataset.U[good],
         dataset.gamma_bound[good],
         settings.ism,
+        pinv_bar=_rows_pinv(fac, "Dbar", good),
     )
     region, ism_s = settings.ism.region, settings.ism
     designed = good
-    if region > 0 and ism_s.prescreen and ism_s.theta_rule == "paper" and good.size:
+    prescreen = region > 0 and ism_s.prescreen and ism_s.theta_rule == "paper" and good.size
+    dsvd = _delta_svd(Delta[good], prescreen or settings.iss.formulation == "eliminated")
+    if prescreen:
         good, ism_g = _prescreen(
-            block, dictionary, Delta, E_x, dataset.gamma_bound, good, ism_g, settings.ism
+            block, dictionary, Delta, E_x, dataset.gamma_bound, good, ism_g, settings.ism, dsvd
         )
+        dsvd = _rows_of(dsvd, np.searchsorted(designed, good))
     tm["ism"][designed] = (time.perf_counter() - t0) / max(designed.size, 1)
     # steps 4-7: Theorem 2 SDP -> P_i, K_i, alpha's, rho_i
     sc["rho"][:] = np.asarray(dataset.D_norm, float) ** 2 / mu
@@ -360,7 +366,9 @@ def _design_dataset(
         mu=mu[good],
         D_norm=dataset.D_norm[good],
         settings=settings.iss,
+        delta_svd=dsvd,
     )
+    del dsvd
     tm["sdp"][good] = iss.t_sdp
     for j, r in enumerate(good):
         if iss.status[j] != int(Status.CERTIFIED):
@@ -374,7 +382,17 @@ def _design_dataset(
     Dv, Ev = Delta[rows], E[rows]
     if extended:
         Dv, Ev = Delta_x[rows], E_x[rows]
-        G = refine_gains(Dv, Ev, G, n, U=dataset.U[rows])
+        pinvA = None if iss.g2_pinv is None else iss.g2_pinv[sel]
+        pinvD = _rows_pinv(fac, "DU", rows)
+        G = refine_gains(
+            Dv,
+            Ev,
+            G,
+            n,
+            U=dataset.U[rows],
+            pinvA=pinvA,
+            pinvD=None if pinvD is None else pinvD[:, :, :z],
+        )
         Y = G[:, :, :n] @ iss.Phi[sel]  # G_1 = Y P
     block.P[rows] = iss.P[sel]
     # K = U G (proof of Theorem 2) and (X+ - D W) G, the data-based closed loop of eq.
@@ -466,12 +484,42 @@ def _design_dataset(
     return block
 
 
-def _prescreen(block, dictionary, Delta, E_x, gamma_bound, good, ism_g, ism_s):
+def _rows_of(svd, rows):
+    """The factorisation ``svd`` (a tuple of stacked arrays, or None) at ``rows``."""
+    return None if svd is None else tuple(a[rows] for a in svd)
+
+
+def _rows_pinv(fac: dict, key: str, rows: np.ndarray):
+    """``np.linalg.pinv(., rcond=1e-15)`` at ``rows`` from the checks' thin SVD ``fac[key]``."""
+    if key not in fac or rows.size == 0:
+        return None
+    return pinv_from_svd(*_rows_of(fac[key], rows), rcond=1e-15)
+
+
+def _delta_svd(Delta: np.ndarray, needed: bool):
+    """``np.linalg.svd(Delta)`` once for the prescreen and the SDP (None: each does its own)."""
+    if not needed or Delta.shape[0] == 0:
+        return None
+    try:
+        with np.errstate(all="ignore"):
+            return np.linalg.svd(Delta)
+    except np.linalg.LinAlgError:
+        return None
+
+
+def _prescreen(block, dictionary, Delta, E_x, gamma_bound, good, ism_g, ism_s, dsvd=None):
     """:func:`~ddism_lab.design.ism.precision_prescreen` on rows ``good``: rejected rows are
     ``precision_limited`` (collected again, longer); returns the kept rows and their ISM designs."""
     sc = block.scalars
     pre, eta, limit, drop = precision_prescreen(
-        dictionary, Delta[good], E_x[good], sc["res_data"][good], ism_g, gamma_bound[good], ism_s
+        dictionary,
+        Delta[good],
+        E_x[good],
+        sc["res_data"][good],
+        ism_g,
+        gamma_bound[good],
+        ism_s,
+        delta_svd=dsvd,
     )
     eps = np.finfo(E_x.dtype).eps
     for j in np.flatnonzero(drop):

@@ -162,14 +162,22 @@ class ISMDesign:
 
 
 def estimate_B(
-    Delta: np.ndarray, Deltabar: np.ndarray, E: np.ndarray, Ebar: np.ndarray, U: np.ndarray
+    Delta: np.ndarray,
+    Deltabar: np.ndarray,
+    E: np.ndarray,
+    Ebar: np.ndarray,
+    U: np.ndarray,
+    pinv_bar: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Data-based ``B_i`` (eq. ``lemma_B``) with ``Q_i`` from eq. ``lemma_eq2``.
 
     ``E = X^+ - D W`` and ``Ebar = bar X^+ - D bar W``. Works on one subsystem or a stack
     (leading axis S). Returns ``(B_hat, relative max-abs residual of Delta = Delta_bar Q)``.
+    ``pinv_bar``: ``np.linalg.pinv(Deltabar, rcond=1e-15)`` if already at hand.
     """
-    Q = np.linalg.pinv(Deltabar, rcond=1e-15) @ Delta  # Delta = Delta_bar Q (min-norm Q)
+    if pinv_bar is None:
+        pinv_bar = np.linalg.pinv(Deltabar, rcond=1e-15)
+    Q = pinv_bar @ Delta  # Delta = Delta_bar Q (min-norm Q)
     res_Q = np.abs(Deltabar @ Q - Delta).max(axis=(-1, -2)) / np.maximum(
         np.abs(Delta).max(axis=(-1, -2)), 1e-300
     )
@@ -266,8 +274,13 @@ def design_ism_batch(
     U: np.ndarray,
     gamma_bound: np.ndarray,
     settings: ISMSettings,
+    pinv_bar: np.ndarray | None = None,
 ) -> ISMBatch:
-    """Lemma 3 for a stack: ``B_i`` estimate, ``C_i`` with ``C_i B_i > 0``, ``Theta_i``."""
+    """Lemma 3 for a stack: ``B_i`` estimate, ``C_i`` with ``C_i B_i > 0``, ``Theta_i``.
+
+    ``pinv_bar`` (S, T, z): the pseudo-inverse of ``Deltabar`` if already at hand
+    (:func:`estimate_B`).
+    """
     S, n = E.shape[:2]
     m = U.shape[1]
     status = np.full(S, int(Status.CERTIFIED), np.int8)
@@ -289,7 +302,7 @@ def design_ism_batch(
         )
     with np.errstate(all="ignore"):
         try:
-            B_hat, res_Q = estimate_B(Delta, Deltabar, E, Ebar, U)
+            B_hat, res_Q = estimate_B(Delta, Deltabar, E, Ebar, U, pinv_bar)
             C = choose_C(B_hat, settings)
         except np.linalg.LinAlgError as exc:
             nan = np.full(S, np.nan)
@@ -543,17 +556,18 @@ def noise_level(
     return np.where(res > floor, res * normE / np.sqrt(dof), 0.0)
 
 
-def data_gains(Delta: np.ndarray, E: np.ndarray, n: int) -> np.ndarray:
+def data_gains(Delta: np.ndarray, E: np.ndarray, n: int, svd=None) -> np.ndarray:
     """``G = [Delta^+ [I; 0], G_2]`` from one SVD of ``Delta``: the data-only part of ``G_i``.
 
     ``G_2 = Delta^+ [0; I] + N Gamma`` with ``N`` the null space of ``Delta`` and the
     minimum-norm ``Gamma = -(E N)^+ E Delta^+ [0; I]`` (eqs. ``thm1``, ``thm2``: ``Delta G_2 =
     [0; I]``, ``E G_2 = 0`` in least squares), the solution ``design.iss.solve_g2`` computes;
     ``G_1 = Delta^+ [I; 0]`` is the minimum-norm part of ``G_1 = Y P`` (eq. ``thm3``), whose
-    null-space part the SDP chooses. ``Delta`` (S, z, T) of full row rank, ``E`` (S, n, T).
+    null-space part the SDP chooses. ``Delta`` (S, z, T) of full row rank, ``E`` (S, n, T);
+    ``svd``: ``np.linalg.svd(Delta)`` if already at hand.
     """
     S, z, T = Delta.shape
-    Uz, sv, Vt = np.linalg.svd(Delta)
+    Uz, sv, Vt = np.linalg.svd(Delta) if svd is None else svd
     Dp = np.swapaxes(Vt[:, :z], 1, 2) @ np.swapaxes(Uz / sv[:, None, :], 1, 2)  # (S, T, z)
     N = np.swapaxes(Vt[:, z:], 1, 2)  # (S, T, T - z)
     G = Dp.copy()
@@ -571,6 +585,7 @@ def precision_prescreen(
     ism: ISMBatch,
     gamma_bound: np.ndarray,
     settings: ISMSettings,
+    delta_svd=None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The precision screen predicted from the data alone, before the SDP (``ism.prescreen``).
 
@@ -595,6 +610,8 @@ def precision_prescreen(
         Lemma 3 for the same rows (:func:`design_ism_batch`).
     gamma_bound : ndarray, shape (S,)
     settings : ISMSettings
+    delta_svd : tuple of ndarray, optional
+        ``np.linalg.svd(Delta)`` if already at hand (:func:`data_gains`).
 
     Returns
     -------
@@ -609,7 +626,7 @@ def precision_prescreen(
     nan = np.full(S, np.nan)
     with np.errstate(all="ignore"):
         try:
-            G = data_gains(Delta, np.asarray(E, float), n)
+            G = data_gains(Delta, np.asarray(E, float), n, delta_svd)
         except np.linalg.LinAlgError:
             return nan, nan.copy(), nan.copy(), np.zeros(S, bool)
     noise = noise_level(res_data, E, dictionary.n_features, m)

@@ -59,6 +59,7 @@ from ddism_lab.design.iss_data import (
     check_data,
     check_data_batch,
     data_matrices,
+    pinv_from_svd,
     refine_gains,
     solve_g2,
 )
@@ -98,6 +99,7 @@ __all__ = [
     "SPECTRAL_RULES",
     "design_step",
     "in_region",
+    "pinv_from_svd",
 ]
 
 #: relative singular-value threshold for the range of ``E N`` (the actuated directions)
@@ -138,6 +140,7 @@ _REEXPORTS = (
     check_data_batch,
     data_matrices,
     refine_gains,
+    pinv_from_svd,
 )
 
 
@@ -157,12 +160,17 @@ class ISSBatch:
     rho: np.ndarray
     solver_status: list[str]
     t_sdp: np.ndarray
+    #: the pseudo-inverse of the row-scaled ``[Delta; E]`` (``solve_g2``), for ``refine_gains``
+    g2_pinv: np.ndarray | None = None
 
 
-def _nullspace_data(Delta: np.ndarray, E: np.ndarray, n: int):
-    """``Delta^+[:, :n]``, ``null(Delta)``, ``M1 = E Delta^+[:, :n]``, ``M2 = E N`` (stacked)."""
+def _nullspace_data(Delta: np.ndarray, E: np.ndarray, n: int, svd=None):
+    """``Delta^+[:, :n]``, ``null(Delta)``, ``M1 = E Delta^+[:, :n]``, ``M2 = E N`` (stacked).
+
+    ``svd``: ``np.linalg.svd(Delta)`` if already at hand.
+    """
     S, z, T = Delta.shape
-    Uz, sv, Vt = np.linalg.svd(Delta)  # Vt (S, T, T)
+    Uz, sv, Vt = np.linalg.svd(Delta) if svd is None else svd  # Vt (S, T, T)
     Dp = np.swapaxes(Vt[:, :z], 1, 2) @ np.swapaxes(Uz / sv[:, None, :], 1, 2)  # (S, T, z)
     Nul = np.swapaxes(Vt[:, z:], 1, 2)  # (S, T, T - z)
     Dpn = Dp[:, :, :n]
@@ -243,11 +251,13 @@ def solve_iss_batch(
     mu: np.ndarray,
     D_norm: np.ndarray,
     settings: ISSSettings,
+    delta_svd=None,
 ) -> ISSBatch:
     """Theorem 2 (eq. ``thm-iss``) for a stack of subsystems; never raises on bad data.
 
     Linear algebra (pseudo-inverses, null spaces, ``G_2``, ``P``, ``K``) is vectorised over the
     stack; only the conic solves loop. See :func:`design_iss_certificate` for one subsystem.
+    ``delta_svd``: ``np.linalg.svd(Delta)`` (full matrices) if already at hand.
     """
     S, z, T = Delta.shape
     m = U.shape[1]
@@ -271,7 +281,7 @@ def solve_iss_batch(
         return out
     t0 = time.perf_counter()
     if settings.formulation == "eliminated":
-        Dpn, Nul, M1, M2 = _nullspace_data(Delta, E, n)
+        Dpn, Nul, M1, M2 = _nullspace_data(Delta, E, n, delta_svd)
         if settings.robust and M2.shape[2] > m:
             # E N = B U N exactly for noise-free data (rank <= m); with noisy data the extra
             # singular directions are noise that the SDP would use as fake actuation (huge
@@ -307,7 +317,7 @@ def solve_iss_batch(
         # nearly lies in the row space of Delta)
         nscale = np.maximum(np.linalg.norm(M2, axis=1), 1e-300)  # (S, r)
         M2s = M2 / nscale[:, None, :]
-        G2, _ = solve_g2(Delta, E, n)
+        G2, _, out.g2_pinv = solve_g2(Delta, E, n, return_pinv=True)
     T_eff = z + M2s.shape[2] if settings.formulation == "eliminated" else T
     prob = None
     solver_errors: tuple[type[BaseException], ...] = (ValueError, ArithmeticError, RuntimeError)

@@ -16,7 +16,36 @@ import numpy as np
 from ddism_lab.design.iss_settings import ISSSettings
 from ddism_lab.design.status import HINTS, Status
 
-__all__ = ["data_matrices", "check_data_batch", "check_data", "solve_g2", "refine_gains"]
+__all__ = [
+    "data_matrices",
+    "check_data_batch",
+    "check_data",
+    "solve_g2",
+    "refine_gains",
+    "pinv_from_svd",
+]
+
+
+def pinv_from_svd(u: np.ndarray, s: np.ndarray, vt: np.ndarray, rcond: float = 1e-15) -> np.ndarray:
+    """``np.linalg.pinv`` from the thin SVD ``u, s, vt = np.linalg.svd(a, full_matrices=False)``.
+
+    The same operations as numpy's ``pinv(a, rcond)`` after its own SVD, so the same numbers
+    (bit for bit); lets the design reuse one factorisation where it needs both the SVD of a
+    matrix (checks) and its pseudo-inverse (least squares). Works on stacks.
+
+    Examples
+    --------
+    >>> a = np.arange(6.0).reshape(2, 3)
+    >>> bool((pinv_from_svd(*np.linalg.svd(a, full_matrices=False)) == np.linalg.pinv(a)).all())
+    True
+    """
+    rc = np.asarray(rcond)
+    s = np.array(s, copy=True)
+    cutoff = rc[..., None] * np.amax(s, axis=-1, keepdims=True)
+    large = s > cutoff
+    s = np.divide(1, s, where=large, out=s)
+    s[~large] = 0
+    return np.matmul(np.swapaxes(vt, -1, -2), np.multiply(s[..., None], np.swapaxes(u, -1, -2)))
 
 
 def data_matrices(
@@ -43,6 +72,9 @@ def refine_gains(
     n: int,
     iterations: int = 2,
     U: np.ndarray | None = None,
+    *,
+    pinvA: np.ndarray | None = None,
+    pinvD: np.ndarray | None = None,
 ) -> np.ndarray:
     """Iterative refinement of ``G = [G_1, G_2]`` in the precision of ``Delta`` and ``E``.
 
@@ -74,6 +106,11 @@ def refine_gains(
         ``K_1 = U G_1`` unchanged and move the closed loop ``E G_1`` by only ``A R`` (``R`` the
         residual), whereas the minimum-norm ``Delta^+ R`` moves it by ``E Delta^+ R``, which
         ``cond(Delta)`` can make larger than the LMI's margin.
+    pinvA, pinvD : ndarray, optional
+        The two pseudo-inverses if already at hand (the same numbers as computed here):
+        ``pinvA`` (S, T, z + n) of the row-scaled ``[Delta; E]`` in float64 (``solve_g2``'s,
+        ``return_pinv=True``), ``pinvD`` (S, T, z) the first ``z`` columns of the
+        pseudo-inverse of ``[Delta; U]`` (``Delta`` if ``U`` is None).
 
     Returns
     -------
@@ -87,10 +124,11 @@ def refine_gains(
     A = np.concatenate([Delta, E.astype(dt, copy=False)], axis=1)  # (S, z + n, T)
     A64 = A.astype(float)
     scale = 1.0 / np.maximum(np.linalg.norm(A64, axis=2, keepdims=True), 1e-300)
-    pinvA = np.linalg.pinv(A64 * scale, rcond=1e-15)  # (S, T, z + n): G_2 columns
-    if U is None:
+    if pinvA is None:
+        pinvA = np.linalg.pinv(A64 * scale, rcond=1e-15)  # (S, T, z + n): G_2 columns
+    if pinvD is None and U is None:
         pinvD = np.linalg.pinv(A64[:, :z], rcond=1e-15)  # (S, T, z): G_1 columns
-    else:
+    elif pinvD is None:
         DU = np.concatenate([A64[:, :z], np.asarray(U, float)], axis=1)  # (S, z + m, T)
         pinvD = np.linalg.pinv(DU, rcond=1e-15)[:, :, :z]  # [Delta; U] d = [R; 0]
     J2 = np.zeros((z + n, z - n), dt)
@@ -119,6 +157,7 @@ def check_data_batch(
     E: np.ndarray,
     Ebar: np.ndarray,
     settings: ISSSettings,
+    factors: dict | None = None,
 ) -> tuple[np.ndarray, list[str], dict[str, np.ndarray]]:
     """Richness (Remark 3) and consistency (Lemma 1) of a shard's data, vectorised.
 
@@ -129,6 +168,10 @@ def check_data_batch(
     E, Ebar : ndarray, shape (S, n, T)
         ``X^+ - D W`` and its zero-input twin.
     settings : ISSSettings
+    factors : dict, optional
+        Receives the thin SVDs ``(u, s, vt)`` of the consistency check, ``"DU"`` of
+        ``[Delta; U]`` and ``"Dbar"`` of ``Deltabar`` (rows with non-finite data: of zeros),
+        for the design's later least squares (:func:`pinv_from_svd`).
 
     Returns
     -------
@@ -221,7 +264,9 @@ def check_data_batch(
         ("res_data", np.concatenate([Delta, U], axis=1), E),
         ("res_data_bar", Deltabar, Ebar),
     ):
-        _, _, Vt = np.linalg.svd(safe(M), full_matrices=False)
+        Uk, sk, Vt = np.linalg.svd(safe(M), full_matrices=False)
+        if factors is not None:
+            factors["DU" if key == "res_data" else "Dbar"] = (Uk, sk, Vt)
         rhs = safe(rhs)
         proj = (rhs @ np.swapaxes(Vt, 1, 2)) @ Vt
         diag[key] = np.where(finite, _row_rel(rhs - proj, rhs), np.nan)
@@ -256,11 +301,12 @@ def check_data(
     return Status(int(st[0])), msgs[0], {k: float(v[0]) for k, v in diag.items()}
 
 
-def solve_g2(Delta: np.ndarray, E: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+def solve_g2(Delta: np.ndarray, E: np.ndarray, n: int, *, return_pinv: bool = False):
     """Least-squares ``G_2`` of ``[Delta; E] G_2 = [[0; I]; 0]`` (thm1, thm2).
 
     Works on one subsystem (z, T) or a stack (S, z, T); returns ``G_2`` and the max-abs
-    residual (per subsystem for a stack).
+    residual (per subsystem for a stack), and with ``return_pinv`` the pseudo-inverse of the
+    row-scaled ``[Delta; E]`` too (which :func:`refine_gains` reuses).
     """
     single = Delta.ndim == 2
     if single:
@@ -276,4 +322,5 @@ def solve_g2(Delta: np.ndarray, E: np.ndarray, n: int) -> tuple[np.ndarray, np.n
     # one step of iterative refinement recovers most of what cond(Delta) costs in accuracy
     G2 = G2 + pinv @ ((J[None] - A @ G2) * scale)
     res = np.abs(A @ G2 - J).reshape(S, -1).max(axis=1)
-    return (G2[0], res[0]) if single else (G2, res)
+    out = (G2[0], res[0], pinv[0]) if single else (G2, res, pinv)
+    return out if return_pinv else out[:2]

@@ -139,6 +139,33 @@ def _closed_loop_modes(out, Gam, M1, M2, r) -> np.ndarray:
             return np.array([np.inf])
 
 
+def _closed_loop_modes_batch(out, Gam, M1, M1_re, M2, resolved, rows) -> np.ndarray:
+    """:func:`_closed_loop_modes` of ``rows`` at once: (len(rows), n) eigenvalues.
+
+    ``M1_re`` for the rows whose ``Gam`` is in the input-free parametrisation (``resolved``),
+    ``M1`` for the others. The same LAPACK calls matrix by matrix (so the same numbers as row
+    by row); where a batched call fails (a singular ``Phi``, non-finite entries) the rows are
+    done one at a time, as before.
+    """
+    n = out.Phi.shape[1]
+    if rows.size == 0:
+        return np.zeros((0, n), complex)
+    M1r = np.where(resolved[rows, None, None], M1_re[rows], M1[rows])
+    Ph = out.Phi[rows]
+    with np.errstate(all="ignore"):
+        try:
+            F1 = (M1r @ Ph + M2[rows] @ Gam[rows]) @ np.linalg.inv(Ph)
+            lam = np.linalg.eigvals(F1)
+            return lam.astype(complex, copy=False)
+        except np.linalg.LinAlgError:
+            pass
+    lam = np.full((rows.size, n), np.inf, complex)
+    for j, r in enumerate(rows):
+        lr = _closed_loop_modes(out, Gam, M1_re if resolved[r] else M1, M2, r)
+        lam[j, : lr.size] = lr
+    return lam
+
+
 def closed_form_gamma(Phi, M1, M2, kappa, mu, eps, rank=None) -> np.ndarray | None:
     """A ``Gamma`` for the given ``Phi`` in closed form (elimination lemma), or None.
 
@@ -288,13 +315,12 @@ def _usable_passes(
     if not always:
         # the paper's SDP stalled (inaccurate): the region often conditions it, try it too
         need += [int(r) for r in np.flatnonzero(first_failed)]
-        for r in np.flatnonzero(out.status == int(Status.CERTIFIED)):
-            # Gam of a row re-solved above belongs to the input-free particular solution
-            M1r = M1_re if resolved[r] else M1
-            lam = _closed_loop_modes(out, Gam, M1r, M2, r)
-            fast[r] = np.abs(lam).max()
-            if in_region(lam, omega).all():
-                continue
+        cert = np.flatnonzero(out.status == int(Status.CERTIFIED))
+        # Gam of a row re-solved above belongs to the input-free particular solution
+        lam_all = _closed_loop_modes_batch(out, Gam, M1, M1_re, M2, resolved, cert)
+        fast[cert] = np.abs(lam_all).max(axis=1, initial=0.0)
+        inside = in_region(lam_all, omega).all(axis=1)
+        for r in cert[~inside]:
             # the paper's optimum fixes Phi, not Gamma: the closed-form Gamma of the same Phi
             # (elimination lemma; input-free particular solution, so no skew part beyond the
             # open loop's) is a paper optimum too and often gives a slower loop
