@@ -27,6 +27,7 @@ __all__ = [
     "Dataset",
     "CollectionSettings",
     "subsystem_rng",
+    "subsystem_rngs",
     "collect_trajectories",
     "EXCITATIONS",
 ]
@@ -346,6 +347,96 @@ def subsystem_rng(seed: int, index: int, round_: int = 0) -> np.random.Generator
     )
 
 
+# numpy's SeedSequence (bit_generator.pyx) and PCG64 seeding constants
+_INIT_A, _MULT_A, _INIT_B, _MULT_B = 0x43B0D7E5, 0x931E8875, 0x8B51F9DD, 0x58F38DED
+_MIX_L, _MIX_R = 0xCA01F9DD, 0x4973F715
+_M32, _M128 = 0xFFFFFFFF, (1 << 128) - 1
+_PCG_MULT = (2549297995355413924 << 64) + 4865540595714422341
+
+
+def _words(v: int) -> list[int]:
+    """``SeedSequence``'s uint32 words of a non-negative int (least significant first)."""
+    out = [v & _M32]
+    v >>= 32
+    while v:
+        out.append(v & _M32)
+        v >>= 32
+    return out
+
+
+def _pcg64_states(seed: int, index: np.ndarray, round_: int) -> list[tuple[int, int]]:
+    """PCG64 ``(state, inc)`` of :func:`subsystem_rng` for every index, hashed at once.
+
+    ``SeedSequence(seed, spawn_key=(round_, i))`` followed by ``PCG64``'s seeding, the same
+    uint32 operations vectorised over the indices (the hash constant evolves alike for all);
+    tests/test_data.py holds it to numpy's generators.
+    """
+    idx = np.asarray(index, np.int64)
+    run = _words(int(seed))
+    run += [0] * (4 - len(run))  # a spawn key is given: the entropy is padded to the pool
+    ent = [np.full(idx.size, w, np.uint32) for w in run + _words(int(round_))]
+    ent.append((idx & _M32).astype(np.uint32))
+    hc = [_INIT_A]
+
+    def hashmix(v: np.ndarray) -> np.ndarray:
+        v = v ^ np.uint32(hc[0])
+        hc[0] = (hc[0] * _MULT_A) & _M32
+        v = v * np.uint32(hc[0])
+        return v ^ (v >> np.uint32(16))
+
+    def mix(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        r = np.uint32(_MIX_L) * x - np.uint32(_MIX_R) * y
+        return r ^ (r >> np.uint32(16))
+
+    pool = [hashmix(ent[i]) for i in range(4)]
+    for i_src in range(4):
+        for i_dst in range(4):
+            if i_src != i_dst:
+                pool[i_dst] = mix(pool[i_dst], hashmix(pool[i_src]))
+    for e in ent[4:]:
+        for i_dst in range(4):
+            pool[i_dst] = mix(pool[i_dst], hashmix(e))
+    h = _INIT_B
+    words = []
+    for k in range(8):  # generate_state(4, uint64): 8 words, little-endian pairs
+        h2 = (h * _MULT_B) & _M32
+        v = (pool[k % 4] ^ np.uint32(h)) * np.uint32(h2)
+        words.append((v ^ (v >> np.uint32(16))).astype(np.uint64))
+        h = h2
+    val = [words[2 * j] | (words[2 * j + 1] << np.uint64(32)) for j in range(4)]
+    out = []
+    for s0, s1, i0, i1 in zip(*(v.tolist() for v in val), strict=True):
+        inc = ((((i0 << 64) | i1) << 1) | 1) & _M128
+        # pcg_setseq_128_srandom_r: state 0, one step (state = inc), + initstate, one step
+        st = (((inc + ((s0 << 64) | s1)) & _M128) * _PCG_MULT + inc) & _M128
+        out.append((st, inc))
+    return out
+
+
+def subsystem_rngs(seed: int, index: np.ndarray, round_: int = 0):
+    """:func:`subsystem_rng` of every index in turn, as one reused generator re-seeded.
+
+    Yields a :class:`numpy.random.Generator` whose stream is that of ``subsystem_rng(seed, i,
+    round_)`` for each ``i`` of ``index`` (the same numbers; valid until the next one is
+    yielded). Cheaper than a new ``SeedSequence``, bit generator and generator per subsystem.
+    """
+    idx = np.asarray(index, np.int64)
+    if idx.size and (idx.min() < 0 or idx.max() > _M32 or int(seed) < 0 or int(round_) < 0):
+        for i in idx:  # outside the vectorised hash's domain
+            yield subsystem_rng(seed, int(i), round_)
+        return
+    bg = np.random.PCG64(0)
+    gen = np.random.Generator(bg)
+    for st, inc in _pcg64_states(seed, idx, round_):
+        bg.state = {
+            "bit_generator": "PCG64",
+            "state": {"state": st, "inc": inc},
+            "has_uint32": 0,
+            "uinteger": 0,
+        }
+        yield gen
+
+
 def _excitation(rng: np.random.Generator, m: int, T: int, s: CollectionSettings) -> np.ndarray:
     a = s.amplitude
     if s.excitation == "uniform":
@@ -516,8 +607,7 @@ def collect_trajectories(
         used = np.abs(D).max(axis=1) > 0  # (S, p)
         last = np.where(used.any(axis=1), p - 1 - np.argmax(used[:, ::-1], axis=1), -1)
         width = np.minimum(n * ((last + n) // n), p)
-    for r, i in enumerate(index):
-        rng = subsystem_rng(seed, int(i), round_)
+    for r, rng in enumerate(subsystem_rngs(seed, index, round_)):
         pr = int(width[r])
         for j in range(k_exp):  # one experiment: the paper's draws in the paper's order
             q = r * k_exp + j

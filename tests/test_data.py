@@ -11,6 +11,7 @@ from ddism_lab.data import (
     collect_trajectories,
     estimate_derivative,
     subsystem_rng,
+    subsystem_rngs,
 )
 from ddism_lab.plant import Plant, paper_plant_spec
 
@@ -47,6 +48,22 @@ def test_per_subsystem_data_do_not_depend_on_the_shard():
     np.testing.assert_array_equal(a.X[1], b.X[0])
     np.testing.assert_array_equal(a.U[1], b.U[0])
     assert subsystem_rng(1, 2, 0).uniform() != subsystem_rng(1, 2, 1).uniform()
+
+
+@pytest.mark.parametrize("seed", [0, 5, 2**32 - 1, 2**32 + 7, 2**70 + 3])
+@pytest.mark.parametrize("round_", [0, 3, 2**33])
+@pytest.mark.parametrize(
+    "idx", [[0, 1, 2, 17, 4094, 123456, 2**32 - 1], [5, 2**32, 2**40]], ids=["hashed", "big"]
+)
+def test_reseeded_generators_are_numpys_per_subsystem_streams(seed, round_, idx):
+    """subsystem_rngs (the collection's vectorised seeding) draws what subsystem_rng draws."""
+    idx = np.array(idx)
+    for i, g in zip(idx, subsystem_rngs(seed, idx, round_), strict=True):
+        r = subsystem_rng(seed, int(i), round_)
+        np.testing.assert_array_equal(g.uniform(-3, 3, size=4), r.uniform(-3, 3, size=4))
+        np.testing.assert_array_equal(g.standard_normal(5), r.standard_normal(5))
+        assert g.integers(0, 2**40) == r.integers(0, 2**40)
+        assert g.random(dtype=np.float32) == r.random(dtype=np.float32)
 
 
 @pytest.mark.parametrize("estimator", ["forward", "central", "savgol"])

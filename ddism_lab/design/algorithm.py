@@ -19,6 +19,7 @@ import numpy as np
 from ddism_lab.design.compose import NetworkCertificate
 from ddism_lab.design.ism import (
     ISMSettings,
+    b_disagreement,
     design_ism_batch,
     ism_margin_batch,
     noise_level,
@@ -335,6 +336,8 @@ def _design_dataset(
     # steps 8-11 need the data only (Lemma 1 B_i, C_i, Theta_i of eq. Theta): before the SDP,
     # so that the precision screen can be predicted from the data alone
     t0 = time.perf_counter()
+    region, ism_s = settings.ism.region, settings.ism
+    prescreen = region > 0 and ism_s.prescreen and ism_s.theta_rule == "paper" and good.size
     ism_g = design_ism_batch(
         Delta[good],
         Deltabar[good],
@@ -344,16 +347,19 @@ def _design_dataset(
         dataset.gamma_bound[good],
         settings.ism,
         pinv_bar=_rows_pinv(fac, "Dbar", good),
+        defer_check=bool(prescreen),  # the B_i check only for the rows the prescreen keeps
     )
-    region, ism_s = settings.ism.region, settings.ism
     designed = good
-    prescreen = region > 0 and ism_s.prescreen and ism_s.theta_rule == "paper" and good.size
     dsvd = _delta_svd(Delta[good], prescreen or settings.iss.formulation == "eliminated")
     if prescreen:
         good, ism_g = _prescreen(
             block, dictionary, Delta, E_x, dataset.gamma_bound, good, ism_g, settings.ism, dsvd
         )
         dsvd = _rows_of(dsvd, np.searchsorted(designed, good))
+        if ism_g.deferred:
+            ism_g.res_B = b_disagreement(
+                Delta[good], Deltabar[good], E[good], Ebar[good], dataset.U[good], ism_g.B_hat
+            )
     tm["ism"][designed] = (time.perf_counter() - t0) / max(designed.size, 1)
     # steps 4-7: Theorem 2 SDP -> P_i, K_i, alpha's, rho_i
     sc["rho"][:] = np.asarray(dataset.D_norm, float) ** 2 / mu

@@ -36,6 +36,7 @@ __all__ = [
     "rounding_mismatch_bound",
     "precision_prescreen",
     "data_gains",
+    "b_disagreement",
     "ism_margin_batch",
     "region_samples",
     "noise_level",
@@ -231,6 +232,8 @@ class ISMBatch:
     res_Q: np.ndarray
     res_B: np.ndarray
     check_B: bool = True
+    #: ``res_B`` left to the caller (``design_ism_batch(defer_check=True)``)
+    deferred: bool = False
 
     def take(self, rows: np.ndarray) -> ISMBatch:
         """The designs of ``rows`` (an index or boolean mask over the stack)."""
@@ -242,6 +245,7 @@ class ISMBatch:
             res_Q=self.res_Q[rows],
             res_B=self.res_B[rows],
             check_B=self.check_B,
+            deferred=self.deferred,
         )
 
 
@@ -266,6 +270,28 @@ def joint_B(
     return AB[..., -m:]
 
 
+def _disagreement(B_hat: np.ndarray, Bj: np.ndarray) -> np.ndarray:
+    return np.abs(B_hat - Bj).max(axis=(1, 2)) / np.maximum(np.abs(Bj).max(axis=(1, 2)), 1e-300)
+
+
+def b_disagreement(
+    Delta: np.ndarray,
+    Deltabar: np.ndarray,
+    E: np.ndarray,
+    Ebar: np.ndarray,
+    U: np.ndarray,
+    B_hat: np.ndarray,
+) -> np.ndarray:
+    """Relative max-abs disagreement of ``B_hat`` with :func:`joint_B` per subsystem: (S,).
+
+    The ``res_B`` of :func:`design_ism_batch` (checked by ``design.verify`` against ``b_tol``).
+    """
+    if B_hat.shape[0] == 0:
+        return np.zeros(0)
+    with np.errstate(all="ignore"):
+        return _disagreement(B_hat, joint_B(Delta, Deltabar, E, Ebar, U))
+
+
 def design_ism_batch(
     Delta: np.ndarray,
     Deltabar: np.ndarray,
@@ -275,11 +301,14 @@ def design_ism_batch(
     gamma_bound: np.ndarray,
     settings: ISMSettings,
     pinv_bar: np.ndarray | None = None,
+    defer_check: bool = False,
 ) -> ISMBatch:
     """Lemma 3 for a stack: ``B_i`` estimate, ``C_i`` with ``C_i B_i > 0``, ``Theta_i``.
 
     ``pinv_bar`` (S, T, z): the pseudo-inverse of ``Deltabar`` if already at hand
-    (:func:`estimate_B`).
+    (:func:`estimate_B`). ``defer_check`` (with ``b_estimator=lemma``): leave ``res_B`` NaN;
+    the caller computes it (:func:`b_disagreement`) for the rows it keeps (the precision
+    prescreen drops rows before the check matters).
     """
     S, n = E.shape[:2]
     m = U.shape[1]
@@ -318,10 +347,12 @@ def design_ism_batch(
                 nan.copy(),
                 nan.copy(),
             )
-        Bj = joint_B(Delta, Deltabar, E, Ebar, U)
-        res_B = np.abs(B_hat - Bj).max(axis=(1, 2)) / np.maximum(
-            np.abs(Bj).max(axis=(1, 2)), 1e-300
-        )
+        deferred = defer_check and settings.b_estimator == "lemma"
+        if deferred:
+            res_B = np.full(S, np.nan)
+        else:
+            Bj = joint_B(Delta, Deltabar, E, Ebar, U)
+            res_B = _disagreement(B_hat, Bj)
         if settings.b_estimator == "joint":
             B_hat = Bj
             C = choose_C(B_hat, settings)
@@ -357,6 +388,7 @@ def design_ism_batch(
         res_Q,
         res_B,
         check_B=settings.b_estimator == "lemma",
+        deferred=deferred,
     )
 
 
