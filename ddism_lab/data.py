@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from ddism_lab.expressions import compile_expressions
 from ddism_lab.plant import Plant
 
 __all__ = [
@@ -454,14 +455,41 @@ def _excitation(rng: np.random.Generator, m: int, T: int, s: CollectionSettings)
     return a * sig / np.sqrt(K / 2) / 1.5
 
 
+#: vectorised drifts by (expressions, state names): see :func:`_drift`
+_DRIFTS: dict[tuple, Any] = {}
+
+
+def _drift(plant: Plant, X: np.ndarray) -> np.ndarray:
+    """``plant.f(X)``, the same numbers, without the per-call checks of each expression.
+
+    The collection evaluates ``f`` four times per RK4 step on small arrays, where
+    :class:`~ddism_lab.expressions.Expression`'s argument validation costs more than the
+    arithmetic. The validated expressions' numpy source (``Expression.to_source``, the same
+    ufuncs as their evaluation) is compiled once into one function of the state columns.
+    """
+    key = (tuple(plant.spec.f), tuple(plant.state_names))
+    fn = _DRIFTS.get(key)
+    if fn is None:
+        exprs = compile_expressions(plant.spec.f, plant.state_names, key=f"{plant.spec.key}.f")
+        body = ", ".join(e.to_source("np") for e in exprs)
+        fn = eval(f"lambda {', '.join(plant.state_names)}: ({body},)", {"np": np})  # noqa: S307
+        _DRIFTS[key] = fn
+    X = np.asarray(X)
+    X = X if X.dtype == np.longdouble else np.asarray(X, dtype=float)
+    with np.errstate(all="ignore"):
+        out = fn(*(X[..., k] for k in range(X.shape[-1])))
+    shape = X.shape[:-1]
+    return np.stack([np.broadcast_to(np.asarray(v, X.dtype), shape) for v in out], axis=-1)
+
+
 def _rk4_hold(plant: Plant, x: np.ndarray, u: np.ndarray, dw: np.ndarray, h: float, steps: int):
     """Integrate ``x' = f(x) + B u + D w`` over ``steps`` RK4 steps with ``u, dw`` held."""
     forced = u @ plant.B.T + dw
     for _ in range(steps):
-        k1 = plant.f(x) + forced
-        k2 = plant.f(x + 0.5 * h * k1) + forced
-        k3 = plant.f(x + 0.5 * h * k2) + forced
-        k4 = plant.f(x + h * k3) + forced
+        k1 = _drift(plant, x) + forced
+        k2 = _drift(plant, x + 0.5 * h * k1) + forced
+        k3 = _drift(plant, x + 0.5 * h * k2) + forced
+        k4 = _drift(plant, x + h * k3) + forced
         x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
     return x
 
@@ -484,7 +512,7 @@ def _simulate(plant: Plant, x0: np.ndarray, U: np.ndarray, DW: np.ndarray, s: Co
 def _rhs(plant: Plant, X: np.ndarray, U: np.ndarray, DW: np.ndarray) -> np.ndarray:
     """Exact ``f(x) + B u + D w`` at the samples; arrays (S, ., K)."""
     sw = lambda a: np.moveaxis(a, 1, 2)  # noqa: E731
-    return sw(plant.nominal_rhs(sw(X), sw(U), sw(DW)))
+    return sw(_drift(plant, sw(X)) + sw(U) @ plant.B.T + sw(DW))  # plant.nominal_rhs
 
 
 def estimate_derivative(X: np.ndarray, settings: CollectionSettings) -> np.ndarray:

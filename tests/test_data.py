@@ -66,6 +66,33 @@ def test_reseeded_generators_are_numpys_per_subsystem_streams(seed, round_, idx)
         assert g.random(dtype=np.float32) == r.random(dtype=np.float32)
 
 
+@pytest.mark.parametrize("dtype", [np.float64, np.longdouble])
+def test_collection_drift_is_the_plants_f(dtype):
+    """data._drift (the collection's compiled f) gives plant.f's numbers, bit for bit."""
+    from ddism_lab.data import _drift
+    from ddism_lab.plant import PlantSpec
+
+    spec = PlantSpec(
+        f=(
+            "2",
+            "sat(x1) - x3**3/7 + heaviside(x2)*clip(x1, -1, 2) + atan2(x1, x2) - exp(-x3) + pi",
+            "-x1 + sqrt(abs(x2)) + max(x1, x3) + log(1 + x2**2) + cos(x1*x2)",
+        ),
+        B=((0.0,), (1.0,), (0.0,)),
+        gamma=("0",),
+        gamma_bound=0.0,
+        name="drift_check",
+    )
+    rng = np.random.default_rng(3)
+    for plant in (Plant(spec), Plant(paper_plant_spec())):
+        n = plant.n_states
+        for shape in [(n,), (40, n), (3, 5, n)]:
+            X = rng.uniform(-5, 5, shape).astype(dtype)
+            a, b = plant.f(X), _drift(plant, X)
+            assert a.dtype == b.dtype and a.shape == b.shape
+            np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.parametrize("estimator", ["forward", "central", "savgol"])
 def test_derivative_estimators_track_the_exact_samples(estimator):
     est = _collect(
