@@ -98,7 +98,19 @@ def verify_batch(
         checks["theta_slack"] = np.asarray(ism.Theta - ism.theta_bound, float)
         checks["res_B"] = np.asarray(ism.res_B, float).copy()
     out = np.zeros(S, bool)
-    for r in w:
+    with np.errstate(invalid="ignore"):
+        good = (checks["phi_min_eig"] > 0) & (checks["lmi_max_eig"] < 0)
+        for k in ("res_thm1", "res_thm2", "res_thm3"):
+            good &= checks[k] <= settings.eq_tol
+        if ism is not None:
+            good &= (checks["cb_min_eig"] > 0) & (checks["theta_slack"] > 0)
+            if ism.check_B:
+                good &= checks["res_B"] <= settings.b_tol
+    passed = w[good[w]]
+    out[passed] = True
+    for r in passed:
+        msgs[r] = ""
+    for r in w[~good[w]]:  # the failures, named one by one
         problems = []
         c = {k: v[r] for k, v in checks.items()}
         if not c["phi_min_eig"] > 0:
