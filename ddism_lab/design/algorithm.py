@@ -350,7 +350,8 @@ def _design_dataset(
         defer_check=bool(prescreen),  # the B_i check only for the rows the prescreen keeps
     )
     designed = good
-    dsvd = _delta_svd(Delta[good], prescreen or settings.iss.formulation == "eliminated")
+    need_svd = prescreen or settings.iss.formulation == "eliminated"
+    dsvd = _rows_of(fac["Delta"], good) if "Delta" in fac else _delta_svd(Delta[good], need_svd)
     if prescreen:
         good, ism_g = _prescreen(
             block, dictionary, Delta, E_x, dataset.gamma_bound, good, ism_g, settings.ism, dsvd

@@ -11,6 +11,8 @@ Split out of :mod:`ddism_lab.design.iss`, which re-exports every name.
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
 from ddism_lab.design.iss_settings import ISSSettings
@@ -169,9 +171,11 @@ def check_data_batch(
         ``X^+ - D W`` and its zero-input twin.
     settings : ISSSettings
     factors : dict, optional
-        Receives the thin SVDs ``(u, s, vt)`` of the consistency check, ``"DU"`` of
-        ``[Delta; U]`` and ``"Dbar"`` of ``Deltabar`` (rows with non-finite data: of zeros),
-        for the design's later least squares (:func:`pinv_from_svd`).
+        Receives the SVDs ``(u, s, vt)`` the checks take (rows with non-finite data: of
+        zeros), for the design's later least squares (:func:`pinv_from_svd`): ``"Delta"``
+        (full), ``"DU"`` of ``[Delta; U]`` and ``"Dbar"`` of ``Deltabar`` (thin). Given, the
+        richness check reads the singular values of ``Delta`` and ``Deltabar`` from these
+        factorisations (not from a values-only SVD: the same values up to LAPACK's rounding).
 
     Returns
     -------
@@ -233,7 +237,16 @@ def check_data_batch(
         return status, msgs, diag
     safe = lambda a: np.where(finite[:, None, None], a, 0.0)  # noqa: E731 - svd needs finite input
     for name, a in (("Delta", Delta), ("Delta_bar", Deltabar), ("U", U)):
-        sv = np.linalg.svd(safe(a), compute_uv=False)
+        sv = None
+        if factors is not None and name != "U":
+            # the factorisations the design needs anyway (full SVD of Delta: null space and
+            # Delta^+; thin SVD of bar Delta: the consistency residual and bar Delta^+)
+            with contextlib.suppress(np.linalg.LinAlgError):
+                f = np.linalg.svd(safe(a), full_matrices=name != "Delta_bar")
+                factors["Delta" if name == "Delta" else "Dbar"] = f
+                sv = f[1]
+        if sv is None:
+            sv = np.linalg.svd(safe(a), compute_uv=False)
         rows = a.shape[1]
         with np.errstate(divide="ignore", invalid="ignore"):
             cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
@@ -264,9 +277,13 @@ def check_data_batch(
         ("res_data", np.concatenate([Delta, U], axis=1), E),
         ("res_data_bar", Deltabar, Ebar),
     ):
-        Uk, sk, Vt = np.linalg.svd(safe(M), full_matrices=False)
-        if factors is not None:
-            factors["DU" if key == "res_data" else "Dbar"] = (Uk, sk, Vt)
+        name = "DU" if key == "res_data" else "Dbar"
+        if factors is not None and name in factors:
+            Uk, sk, Vt = factors[name]
+        else:
+            Uk, sk, Vt = np.linalg.svd(safe(M), full_matrices=False)
+            if factors is not None:
+                factors[name] = (Uk, sk, Vt)
         rhs = safe(rhs)
         proj = (rhs @ np.swapaxes(Vt, 1, 2)) @ Vt
         diag[key] = np.where(finite, _row_rel(rhs - proj, rhs), np.nan)
