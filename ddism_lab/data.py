@@ -477,9 +477,11 @@ def _drift(plant: Plant, X: np.ndarray) -> np.ndarray:
     X = np.asarray(X)
     X = X if X.dtype == np.longdouble else np.asarray(X, dtype=float)
     with np.errstate(all="ignore"):
-        out = fn(*(X[..., k] for k in range(X.shape[-1])))
-    shape = X.shape[:-1]
-    return np.stack([np.broadcast_to(np.asarray(v, X.dtype), shape) for v in out], axis=-1)
+        vals = fn(*(X[..., k] for k in range(X.shape[-1])))
+    out = np.empty(X.shape[:-1] + (len(vals),), X.dtype)
+    for k, v in enumerate(vals):
+        out[..., k] = v  # a constant expression broadcasts
+    return out
 
 
 def _rk4_hold(plant: Plant, x: np.ndarray, u: np.ndarray, dw: np.ndarray, h: float, steps: int):
