@@ -10,7 +10,10 @@ Runs, side by side in one invocation:
 
 Cases: binary tree N=4095 and rings N = 2000, 20000, 100000. Prints RT and MU per subsystem
 (Table I's columns, see ddism_lab/metrics.py), wall time, peak RSS, and the ratios to the
-baseline and to the paper's 0.2 s per subsystem.
+baseline and to the paper's 0.2 s per subsystem: ``x base`` is the baseline's per-subsystem
+time over RT (CPU seconds per subsystem, summed over the workers), ``x wall`` over the
+design's wall time per subsystem (``design_wall_s / N`` on the configured workers, issue 13's
+metric).
 
 Usage::
 
@@ -217,7 +220,7 @@ def main(argv=None) -> int:
         f"{bases[0]['n_ok']} certified)"
     )
     hdr = (
-        f"{'case':>18} {'code':>6} {'cert':>5} {'wall s':>7} {'RT ms':>7} {'x base':>7}"
+        f"{'case':>18} {'code':>6} {'cert':>5} {'wall s':>7} {'RT ms':>7} {'x base':>7} {'x wall':>7}"
         f" {'x paper':>8} {'CPU s':>6} {'MU Mbit':>8} {'held B':>7} {'peakRSS MB':>10} {'rounds'}"
     )
     print(hdr)
@@ -232,11 +235,14 @@ def main(argv=None) -> int:
             "median_wall_s": float(np.median(walls)),
             "walls_s": walls,
             "median_rt_s": rt,
+            # issue 13's metric: the naive per-subsystem time over the design's wall time per
+            # subsystem (design_wall_s / N, on the configured workers), same invocation
+            "x_wall": base_rt / (float(np.median(walls)) / N),
         }
         rows.append(r)
         print(
             f"{topo + ' ' + str(N):>18} {label:>6} {str(r['certified']):>5} "
-            f"{r['median_wall_s']:7.2f} {rt * 1e3:7.3f} {base_rt / rt:7.1f} "
+            f"{r['median_wall_s']:7.2f} {rt * 1e3:7.3f} {base_rt / rt:7.1f} {r['x_wall']:7.1f} "
             f"{PAPER_RT / rt:8.0f} {np.median([x.get('run_cpu_s', np.nan) for x in rs]):6.2f} "
             f"{r['mu_mbit_per_subsystem']:8.4f} "
             f"{r['held_bytes_per_subsystem']:7.0f} {r['peak_rss_mb']:10.0f} {r['rounds']}"
