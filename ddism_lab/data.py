@@ -637,19 +637,40 @@ def collect_trajectories(
         used = np.abs(D).max(axis=1) > 0  # (S, p)
         last = np.where(used.any(axis=1), p - 1 - np.argmax(used[:, ::-1], axis=1), -1)
         width = np.minimum(n * ((last + n) // n), p)
+    rand_w = settings.internal_input == "random"
+    amps = (settings.x0_amplitude, settings.amplitude, settings.internal_amplitude)
+    # uniform excitation: each experiment's x0, U, W, bar W in one draw of the same doubles
+    # (uniform(-a, a) is -a + (a + a) * random() draw by draw), scaled below for the shard
+    batched = settings.excitation == "uniform" and all(np.isfinite(2.0 * a) for a in amps)
+    nw = (width if rand_w else np.zeros(S, np.int64)) * K  # W entries per experiment
+    if batched:
+        buf = np.empty((SK, n + m * K + 2 * int(nw.max(initial=0))))
     for r, rng in enumerate(subsystem_rngs(seed, index, round_)):
         pr = int(width[r])
         for j in range(k_exp):  # one experiment: the paper's draws in the paper's order
             q = r * k_exp + j
-            x0[q] = rng.uniform(-settings.x0_amplitude, settings.x0_amplitude, size=n)
-            U[q] = _excitation(rng, m, K, settings)
-            if settings.internal_input == "random" and pr:
-                a = settings.internal_amplitude
-                W[q, :pr] = rng.uniform(-a, a, size=(pr, K))
-                Wbar[q, :pr] = rng.uniform(-a, a, size=(pr, K))
+            if batched:
+                rng.random(out=buf[q, : n + m * K + 2 * int(nw[r])])
+            else:
+                x0[q] = rng.uniform(-settings.x0_amplitude, settings.x0_amplitude, size=n)
+                U[q] = _excitation(rng, m, K, settings)
+                if rand_w and pr:
+                    a = settings.internal_amplitude
+                    W[q, :pr] = rng.uniform(-a, a, size=(pr, K))
+                    Wbar[q, :pr] = rng.uniform(-a, a, size=(pr, K))
             if noise:  # drawn last, so noise-free data are the same with or without this option
                 nX[q], nXbar[q] = rng.standard_normal((2, n, K))
                 nD[q], nDbar[q] = rng.standard_normal((2, n, L))
+    if batched:
+        a0, au, aw = amps
+        x0[:] = -a0 + (a0 - -a0) * buf[:, :n]
+        U[:] = -au + (au - -au) * buf[:, n : n + m * K].reshape(SK, m, K)
+        off = n + m * K
+        widths = np.repeat(width if rand_w else np.zeros(S, np.int64), k_exp)
+        for pr in np.unique(widths[widths > 0]):
+            rows, c = np.flatnonzero(widths == pr), int(pr) * K
+            W[rows, :pr] = -aw + (aw - -aw) * buf[rows, off : off + c].reshape(-1, pr, K)
+            Wbar[rows, :pr] = -aw + (aw - -aw) * buf[rows, off + c : off + 2 * c].reshape(-1, pr, K)
     Dk = np.repeat(D, k_exp, axis=0)
     DW = np.einsum("snp,spt->snt", Dk, W)
     DWbar = np.einsum("snp,spt->snt", Dk, Wbar)

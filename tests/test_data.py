@@ -66,6 +66,31 @@ def test_reseeded_generators_are_numpys_per_subsystem_streams(seed, round_, idx)
         assert g.random(dtype=np.float32) == r.random(dtype=np.float32)
 
 
+@pytest.mark.parametrize("noise_std", [0.0, 1e-3])
+def test_batched_draws_are_the_per_subsystem_uniform_draws(noise_std):
+    """The collection's one draw per experiment gives x0, U, W, bar W of the paper's order."""
+    plant = Plant(paper_plant_spec())
+    idx = np.array([4, 9, 2, 31])
+    D = np.zeros((4, 2, 6))
+    D[0, :, :2], D[1, :, :6], D[3, :, 2:4] = PATTERN, 0.5, PATTERN  # widths 2, 6, 0, 4
+    s = CollectionSettings(T=7, amplitude=3.5, x0_amplitude=0.25, noise_std=noise_std)
+    ds = collect_trajectories(plant, s, idx, D, np.ones(4), seed=11, round_=2)
+    for r, (i, pr) in enumerate(zip(idx, [2, 6, 0, 4], strict=True)):
+        rng = subsystem_rng(11, int(i), 2)
+        x0 = rng.uniform(-0.25, 0.25, size=2)
+        np.testing.assert_array_equal(ds.U[r], rng.uniform(-3.5, 3.5, size=(1, 7)))
+        W = np.zeros((6, 7))
+        Wbar = np.zeros((6, 7))
+        if pr:
+            W[:pr] = rng.uniform(-1.0, 1.0, size=(pr, 7))
+            Wbar[:pr] = rng.uniform(-1.0, 1.0, size=(pr, 7))
+        np.testing.assert_array_equal(ds.W[r], W)
+        np.testing.assert_array_equal(ds.Wbar[r], Wbar)
+        if noise_std == 0:
+            np.testing.assert_array_equal(ds.X[r, :, 0], x0)
+            np.testing.assert_array_equal(ds.Xbar[r, :, 0], x0)
+
+
 @pytest.mark.parametrize("dtype", [np.float64, np.longdouble])
 def test_collection_drift_is_the_plants_f(dtype):
     """data._drift (the collection's compiled f) gives plant.f's numbers, bit for bit."""
