@@ -241,7 +241,9 @@ def assemble_batch(
     eps = float(lmi_margin)
     b[:, :d] = -(np.asarray(mu, float)[:, None] + eps) * st["sI"]
     b[:, d : 2 * d] = -eps * st["sI"]
-    return A, b
+    # each A[s] column-major (Fortran-contiguous), the order solve_assembled hands to the CSC
+    # matrix: A[s].ravel(order="F") is then a view, not a copy per solve
+    return np.swapaxes(np.ascontiguousarray(np.swapaxes(A, 1, 2)), 1, 2), b
 
 
 _LABELS = {

@@ -444,16 +444,30 @@ def ism_margin_batch(CB: np.ndarray, Theta: np.ndarray, gamma_bound: np.ndarray)
     return Theta * lam - gamma_bound * np.linalg.norm(CB, 2, axis=(1, 2))
 
 
-def _region_features(dictionary, n: int, region: float, boundary: bool = False) -> np.ndarray:
-    """``Z(x)`` on :func:`region_samples` of the box, transposed: shape (z, P).
+#: _region_features by (id(dictionary), n, region, boundary): (dictionary, features)
+_FEATURES: dict[tuple, tuple] = {}
 
-    ``boundary``: only the samples on the box's faces (some ``|x_j| = region``).
+
+def _region_features(dictionary, n: int, region: float, boundary: bool = False) -> np.ndarray:
+    """``Z(x)`` on :func:`region_samples` of the box, transposed: shape (z, P), read-only.
+
+    ``boundary``: only the samples on the box's faces (some ``|x_j| = region``). Computed once
+    per dictionary object and box (every shard and round of a run screens the same box).
     """
+    key = (id(dictionary), int(n), float(region), bool(boundary))
+    hit = _FEATURES.get(key)
+    if hit is not None and hit[0] is dictionary:
+        return hit[1]
     X = region_samples(n, region)
     if boundary:
         X = X[np.any(np.abs(X) >= region, axis=1)]
     with np.errstate(all="ignore"):
-        return np.ascontiguousarray(np.asarray(dictionary.transform(X), float).T)
+        Z = np.ascontiguousarray(np.asarray(dictionary.transform(X), float).T)
+    Z.setflags(write=False)
+    if len(_FEATURES) > 64:
+        _FEATURES.clear()
+    _FEATURES[key] = (dictionary, Z)
+    return Z
 
 
 def _rounding_term(
