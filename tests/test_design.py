@@ -406,3 +406,98 @@ def test_robust_theta_carries_the_noise_mismatch_into_the_ism_gain():
     assert m["transient_mismatch_x0"] > 0.1  # beyond what Theta = 20.1 could absorb
     assert m["max_abs_sigma_after_first_step"] <= 1.01 * m["sigma_band"]
     assert m["clf_bound_ok"]
+
+
+def test_pinv_from_svd_is_numpys_pinv_bit_for_bit():
+    """The design reuses one SVD for a check and a least squares: the same pseudo-inverse."""
+    from ddism_lab.design.iss_data import pinv_from_svd
+
+    rng = np.random.default_rng(4)
+    A = rng.standard_normal((6, 7, 10)) * np.logspace(0, 6, 7)[None, :, None]
+    A[1, 3] = A[1, 2]  # rank-deficient: a singular value below the cutoff
+    A[2] = 0.0  # all zero
+    for rcond in (1e-15, 1e-12):
+        ref = np.linalg.pinv(A, rcond=rcond)
+        np.testing.assert_array_equal(
+            pinv_from_svd(*np.linalg.svd(A, full_matrices=False), rcond=rcond), ref
+        )
+
+
+def test_data_checks_with_their_factorisations_kept_decide_alike():
+    """check_data_batch(factors=...) keeps the SVDs the design reuses and decides the same."""
+    from ddism_lab.design.iss import ISSSettings, check_data_batch
+
+    ds = _dataset(S=8)
+    dic = Dictionary.paper_extended()
+    Delta, E = data_matrices(dic, ds.X, ds.Xdot, ds.DW())
+    Dbar, Ebar = data_matrices(dic, ds.Xbar, ds.Xdotbar, ds.DWbar())
+    Delta[3, :, 4:] = Delta[3, :, :1]  # not rich: rank deficient
+    fac: dict = {}
+    a = check_data_batch(Delta, Dbar, ds.U, E, Ebar, ISSSettings(), fac)
+    b = check_data_batch(Delta, Dbar, ds.U, E, Ebar, ISSSettings())
+    np.testing.assert_array_equal(a[0], b[0])
+    assert a[0][3] == int(Status.DATA_NOT_RICH) and a[1] == b[1]
+    for k in ("res_data", "res_data_bar", "rank_delta", "rank_delta_bar"):
+        np.testing.assert_array_equal(a[2][k], b[2][k])
+    for k in ("cond_delta", "cond_delta_bar"):  # values-only vs vector SVD: LAPACK's last bits
+        np.testing.assert_allclose(a[2][k], b[2][k], rtol=1e-13)
+    assert set(fac) == {"Delta", "Dbar", "DU"}
+    u, s, vt = fac["Delta"]
+    assert vt.shape == (8, 10, 10) and u.shape == (8, 9, 9)  # full: the null space of Delta
+    z = Delta.shape[1]
+    rebuilt = (u * s[:, None, :]) @ vt[:, :z]
+    np.testing.assert_allclose(rebuilt, Delta, atol=1e-9 * np.abs(Delta).max())
+
+
+def test_batched_closed_loop_modes_are_the_row_by_row_ones():
+    """_usable_passes' modes of F_1 in one batch: the same eigenvalues, singular Phi included."""
+    from types import SimpleNamespace
+
+    from ddism_lab.design.iss_region import _closed_loop_modes, _closed_loop_modes_batch
+
+    rng = np.random.default_rng(9)
+    S, n, r = 7, 2, 3
+    Phi = rng.standard_normal((S, n, n))
+    Phi = Phi @ np.swapaxes(Phi, 1, 2) + np.eye(n)
+    out = SimpleNamespace(Phi=Phi)
+    Gam, M2 = rng.standard_normal((S, r, n)), rng.standard_normal((S, n, r))
+    M1, M1_re = rng.standard_normal((S, n, n)), rng.standard_normal((S, n, n))
+    resolved = np.array([0, 1, 0, 1, 1, 0, 0], bool)
+    rows = np.array([0, 1, 2, 4, 5])
+    lam = _closed_loop_modes_batch(out, Gam, M1, M1_re, M2, resolved, rows)
+    for j, k in enumerate(rows):
+        ref = _closed_loop_modes(out, Gam, M1_re if resolved[k] else M1, M2, k)
+        np.testing.assert_array_equal(lam[j], ref)
+    out.Phi[2] = 0.0  # singular: the batch falls back to the row-by-row path (inf modes)
+    lam = _closed_loop_modes_batch(out, Gam, M1, M1_re, M2, resolved, rows)
+    assert np.isinf(lam[2]).all() and np.isfinite(lam[[0, 1, 3, 4]]).all()
+    np.testing.assert_array_equal(lam[0], _closed_loop_modes(out, Gam, M1, M2, 0))
+
+
+def test_verification_names_each_failed_check_and_passes_the_rest():
+    from ddism_lab.design.verify import VerifySettings, verify_batch
+
+    ds = _dataset(S=6)
+    b = _design(ds)
+    rows = np.flatnonzero(b.ok)[:3]
+    assert rows.size == 3
+    dic = Dictionary.paper_extended()
+    Delta, E = data_matrices(dic, ds.X, ds.Xdot, ds.DW())
+    # Theorem 2's own numbers for these rows (Phi, Y, G), one of them then spoiled
+    certs = [
+        design_iss_certificate(
+            Delta[r], E[r], ds.U[r], n=2, kappa=1.0, mu=1.0, D_norm=0.01, settings=ISSSettings()
+        )
+        for r in rows
+    ]
+    Phi = np.stack([c.Phi for c in certs])
+    Y = np.stack([c.Y for c in certs])
+    G = np.stack([c.G for c in certs])
+    Phi[1] = -Phi[1]  # not positive definite, and the LMI flips
+    ok, msgs, checks = verify_batch(
+        Delta[rows], E[rows], Phi, Y, G, np.ones(3), np.ones(3), None, VerifySettings()
+    )
+    assert ok.tolist() == [True, False, True]
+    assert msgs[0] == msgs[2] == ""
+    assert "Phi not positive definite" in msgs[1]
+    assert checks["phi_min_eig"][1] < 0
