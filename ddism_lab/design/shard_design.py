@@ -162,7 +162,10 @@ def _design_dataset(
     )
     designed = good
     need_svd = prescreen or settings.iss.formulation == "eliminated"
-    dsvd = _rows_of(fac["Delta"], good) if "Delta" in fac else _delta_svd(Delta[good], need_svd)
+    fac.pop("Dbar", None)  # the checks' factorisations, each dropped after its last use
+    full = fac.pop("Delta", None)
+    dsvd = _delta_svd(Delta[good], need_svd) if full is None else _rows_of(full, good)
+    del full
     if prescreen:
         good, ism_g = _prescreen(
             block, dictionary, Delta, E_x, dataset.gamma_bound, good, ism_g, settings.ism, dsvd
