@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from ddism_lab.expressions import compile_expressions
 from ddism_lab.plant import Plant
 
 __all__ = [
@@ -27,6 +28,7 @@ __all__ = [
     "Dataset",
     "CollectionSettings",
     "subsystem_rng",
+    "subsystem_rngs",
     "collect_trajectories",
     "EXCITATIONS",
 ]
@@ -346,6 +348,96 @@ def subsystem_rng(seed: int, index: int, round_: int = 0) -> np.random.Generator
     )
 
 
+# numpy's SeedSequence (bit_generator.pyx) and PCG64 seeding constants
+_INIT_A, _MULT_A, _INIT_B, _MULT_B = 0x43B0D7E5, 0x931E8875, 0x8B51F9DD, 0x58F38DED
+_MIX_L, _MIX_R = 0xCA01F9DD, 0x4973F715
+_M32, _M128 = 0xFFFFFFFF, (1 << 128) - 1
+_PCG_MULT = (2549297995355413924 << 64) + 4865540595714422341
+
+
+def _words(v: int) -> list[int]:
+    """``SeedSequence``'s uint32 words of a non-negative int (least significant first)."""
+    out = [v & _M32]
+    v >>= 32
+    while v:
+        out.append(v & _M32)
+        v >>= 32
+    return out
+
+
+def _pcg64_states(seed: int, index: np.ndarray, round_: int) -> list[tuple[int, int]]:
+    """PCG64 ``(state, inc)`` of :func:`subsystem_rng` for every index, hashed at once.
+
+    ``SeedSequence(seed, spawn_key=(round_, i))`` followed by ``PCG64``'s seeding, the same
+    uint32 operations vectorised over the indices (the hash constant evolves alike for all);
+    tests/test_data.py holds it to numpy's generators.
+    """
+    idx = np.asarray(index, np.int64)
+    run = _words(int(seed))
+    run += [0] * (4 - len(run))  # a spawn key is given: the entropy is padded to the pool
+    ent = [np.full(idx.size, w, np.uint32) for w in run + _words(int(round_))]
+    ent.append((idx & _M32).astype(np.uint32))
+    hc = [_INIT_A]
+
+    def hashmix(v: np.ndarray) -> np.ndarray:
+        v = v ^ np.uint32(hc[0])
+        hc[0] = (hc[0] * _MULT_A) & _M32
+        v = v * np.uint32(hc[0])
+        return v ^ (v >> np.uint32(16))
+
+    def mix(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        r = np.uint32(_MIX_L) * x - np.uint32(_MIX_R) * y
+        return r ^ (r >> np.uint32(16))
+
+    pool = [hashmix(ent[i]) for i in range(4)]
+    for i_src in range(4):
+        for i_dst in range(4):
+            if i_src != i_dst:
+                pool[i_dst] = mix(pool[i_dst], hashmix(pool[i_src]))
+    for e in ent[4:]:
+        for i_dst in range(4):
+            pool[i_dst] = mix(pool[i_dst], hashmix(e))
+    h = _INIT_B
+    words = []
+    for k in range(8):  # generate_state(4, uint64): 8 words, little-endian pairs
+        h2 = (h * _MULT_B) & _M32
+        v = (pool[k % 4] ^ np.uint32(h)) * np.uint32(h2)
+        words.append((v ^ (v >> np.uint32(16))).astype(np.uint64))
+        h = h2
+    val = [words[2 * j] | (words[2 * j + 1] << np.uint64(32)) for j in range(4)]
+    out = []
+    for s0, s1, i0, i1 in zip(*(v.tolist() for v in val), strict=True):
+        inc = ((((i0 << 64) | i1) << 1) | 1) & _M128
+        # pcg_setseq_128_srandom_r: state 0, one step (state = inc), + initstate, one step
+        st = (((inc + ((s0 << 64) | s1)) & _M128) * _PCG_MULT + inc) & _M128
+        out.append((st, inc))
+    return out
+
+
+def subsystem_rngs(seed: int, index: np.ndarray, round_: int = 0):
+    """:func:`subsystem_rng` of every index in turn, as one reused generator re-seeded.
+
+    Yields a :class:`numpy.random.Generator` whose stream is that of ``subsystem_rng(seed, i,
+    round_)`` for each ``i`` of ``index`` (the same numbers; valid until the next one is
+    yielded). Cheaper than a new ``SeedSequence``, bit generator and generator per subsystem.
+    """
+    idx = np.asarray(index, np.int64)
+    if idx.size and (idx.min() < 0 or idx.max() > _M32 or int(seed) < 0 or int(round_) < 0):
+        for i in idx:  # outside the vectorised hash's domain
+            yield subsystem_rng(seed, int(i), round_)
+        return
+    bg = np.random.PCG64(0)
+    gen = np.random.Generator(bg)
+    for st, inc in _pcg64_states(seed, idx, round_):
+        bg.state = {
+            "bit_generator": "PCG64",
+            "state": {"state": st, "inc": inc},
+            "has_uint32": 0,
+            "uinteger": 0,
+        }
+        yield gen
+
+
 def _excitation(rng: np.random.Generator, m: int, T: int, s: CollectionSettings) -> np.ndarray:
     a = s.amplitude
     if s.excitation == "uniform":
@@ -363,14 +455,43 @@ def _excitation(rng: np.random.Generator, m: int, T: int, s: CollectionSettings)
     return a * sig / np.sqrt(K / 2) / 1.5
 
 
+#: vectorised drifts by (expressions, state names): see :func:`_drift`
+_DRIFTS: dict[tuple, Any] = {}
+
+
+def _drift(plant: Plant, X: np.ndarray) -> np.ndarray:
+    """``plant.f(X)``, the same numbers, without the per-call checks of each expression.
+
+    The collection evaluates ``f`` four times per RK4 step on small arrays, where
+    :class:`~ddism_lab.expressions.Expression`'s argument validation costs more than the
+    arithmetic. The validated expressions' numpy source (``Expression.to_source``, the same
+    ufuncs as their evaluation) is compiled once into one function of the state columns.
+    """
+    key = (tuple(plant.spec.f), tuple(plant.state_names))
+    fn = _DRIFTS.get(key)
+    if fn is None:
+        exprs = compile_expressions(plant.spec.f, plant.state_names, key=f"{plant.spec.key}.f")
+        body = ", ".join(e.to_source("np") for e in exprs)
+        fn = eval(f"lambda {', '.join(plant.state_names)}: ({body},)", {"np": np})  # noqa: S307
+        _DRIFTS[key] = fn
+    X = np.asarray(X)
+    X = X if X.dtype == np.longdouble else np.asarray(X, dtype=float)
+    with np.errstate(all="ignore"):
+        vals = fn(*(X[..., k] for k in range(X.shape[-1])))
+    out = np.empty(X.shape[:-1] + (len(vals),), X.dtype)
+    for k, v in enumerate(vals):
+        out[..., k] = v  # a constant expression broadcasts
+    return out
+
+
 def _rk4_hold(plant: Plant, x: np.ndarray, u: np.ndarray, dw: np.ndarray, h: float, steps: int):
     """Integrate ``x' = f(x) + B u + D w`` over ``steps`` RK4 steps with ``u, dw`` held."""
     forced = u @ plant.B.T + dw
     for _ in range(steps):
-        k1 = plant.f(x) + forced
-        k2 = plant.f(x + 0.5 * h * k1) + forced
-        k3 = plant.f(x + 0.5 * h * k2) + forced
-        k4 = plant.f(x + h * k3) + forced
+        k1 = _drift(plant, x) + forced
+        k2 = _drift(plant, x + 0.5 * h * k1) + forced
+        k3 = _drift(plant, x + 0.5 * h * k2) + forced
+        k4 = _drift(plant, x + h * k3) + forced
         x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
     return x
 
@@ -393,7 +514,7 @@ def _simulate(plant: Plant, x0: np.ndarray, U: np.ndarray, DW: np.ndarray, s: Co
 def _rhs(plant: Plant, X: np.ndarray, U: np.ndarray, DW: np.ndarray) -> np.ndarray:
     """Exact ``f(x) + B u + D w`` at the samples; arrays (S, ., K)."""
     sw = lambda a: np.moveaxis(a, 1, 2)  # noqa: E731
-    return sw(plant.nominal_rhs(sw(X), sw(U), sw(DW)))
+    return sw(_drift(plant, sw(X)) + sw(U) @ plant.B.T + sw(DW))  # plant.nominal_rhs
 
 
 def estimate_derivative(X: np.ndarray, settings: CollectionSettings) -> np.ndarray:
@@ -516,20 +637,40 @@ def collect_trajectories(
         used = np.abs(D).max(axis=1) > 0  # (S, p)
         last = np.where(used.any(axis=1), p - 1 - np.argmax(used[:, ::-1], axis=1), -1)
         width = np.minimum(n * ((last + n) // n), p)
-    for r, i in enumerate(index):
-        rng = subsystem_rng(seed, int(i), round_)
+    rand_w = settings.internal_input == "random"
+    amps = (settings.x0_amplitude, settings.amplitude, settings.internal_amplitude)
+    # uniform excitation: each experiment's x0, U, W, bar W in one draw of the same doubles
+    # (uniform(-a, a) is -a + (a + a) * random() draw by draw), scaled below for the shard
+    batched = settings.excitation == "uniform" and all(np.isfinite(2.0 * a) for a in amps)
+    nw = (width if rand_w else np.zeros(S, np.int64)) * K  # W entries per experiment
+    if batched:
+        buf = np.empty((SK, n + m * K + 2 * int(nw.max(initial=0))))
+    for r, rng in enumerate(subsystem_rngs(seed, index, round_)):
         pr = int(width[r])
         for j in range(k_exp):  # one experiment: the paper's draws in the paper's order
             q = r * k_exp + j
-            x0[q] = rng.uniform(-settings.x0_amplitude, settings.x0_amplitude, size=n)
-            U[q] = _excitation(rng, m, K, settings)
-            if settings.internal_input == "random" and pr:
-                a = settings.internal_amplitude
-                W[q, :pr] = rng.uniform(-a, a, size=(pr, K))
-                Wbar[q, :pr] = rng.uniform(-a, a, size=(pr, K))
+            if batched:
+                rng.random(out=buf[q, : n + m * K + 2 * int(nw[r])])
+            else:
+                x0[q] = rng.uniform(-settings.x0_amplitude, settings.x0_amplitude, size=n)
+                U[q] = _excitation(rng, m, K, settings)
+                if rand_w and pr:
+                    a = settings.internal_amplitude
+                    W[q, :pr] = rng.uniform(-a, a, size=(pr, K))
+                    Wbar[q, :pr] = rng.uniform(-a, a, size=(pr, K))
             if noise:  # drawn last, so noise-free data are the same with or without this option
                 nX[q], nXbar[q] = rng.standard_normal((2, n, K))
                 nD[q], nDbar[q] = rng.standard_normal((2, n, L))
+    if batched:
+        a0, au, aw = amps
+        x0[:] = -a0 + (a0 - -a0) * buf[:, :n]
+        U[:] = -au + (au - -au) * buf[:, n : n + m * K].reshape(SK, m, K)
+        off = n + m * K
+        widths = np.repeat(width if rand_w else np.zeros(S, np.int64), k_exp)
+        for pr in np.unique(widths[widths > 0]):
+            rows, c = np.flatnonzero(widths == pr), int(pr) * K
+            W[rows, :pr] = -aw + (aw - -aw) * buf[rows, off : off + c].reshape(-1, pr, K)
+            Wbar[rows, :pr] = -aw + (aw - -aw) * buf[rows, off + c : off + 2 * c].reshape(-1, pr, K)
     Dk = np.repeat(D, k_exp, axis=0)
     DW = np.einsum("snp,spt->snt", Dk, W)
     DWbar = np.einsum("snp,spt->snt", Dk, Wbar)

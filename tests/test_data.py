@@ -11,6 +11,7 @@ from ddism_lab.data import (
     collect_trajectories,
     estimate_derivative,
     subsystem_rng,
+    subsystem_rngs,
 )
 from ddism_lab.plant import Plant, paper_plant_spec
 
@@ -47,6 +48,74 @@ def test_per_subsystem_data_do_not_depend_on_the_shard():
     np.testing.assert_array_equal(a.X[1], b.X[0])
     np.testing.assert_array_equal(a.U[1], b.U[0])
     assert subsystem_rng(1, 2, 0).uniform() != subsystem_rng(1, 2, 1).uniform()
+
+
+@pytest.mark.parametrize("seed", [0, 5, 2**32 - 1, 2**32 + 7, 2**70 + 3])
+@pytest.mark.parametrize("round_", [0, 3, 2**33])
+@pytest.mark.parametrize(
+    "idx", [[0, 1, 2, 17, 4094, 123456, 2**32 - 1], [5, 2**32, 2**40]], ids=["hashed", "big"]
+)
+def test_reseeded_generators_are_numpys_per_subsystem_streams(seed, round_, idx):
+    """subsystem_rngs (the collection's vectorised seeding) draws what subsystem_rng draws."""
+    idx = np.array(idx)
+    for i, g in zip(idx, subsystem_rngs(seed, idx, round_), strict=True):
+        r = subsystem_rng(seed, int(i), round_)
+        np.testing.assert_array_equal(g.uniform(-3, 3, size=4), r.uniform(-3, 3, size=4))
+        np.testing.assert_array_equal(g.standard_normal(5), r.standard_normal(5))
+        assert g.integers(0, 2**40) == r.integers(0, 2**40)
+        assert g.random(dtype=np.float32) == r.random(dtype=np.float32)
+
+
+@pytest.mark.parametrize("noise_std", [0.0, 1e-3])
+def test_batched_draws_are_the_per_subsystem_uniform_draws(noise_std):
+    """The collection's one draw per experiment gives x0, U, W, bar W of the paper's order."""
+    plant = Plant(paper_plant_spec())
+    idx = np.array([4, 9, 2, 31])
+    D = np.zeros((4, 2, 6))
+    D[0, :, :2], D[1, :, :6], D[3, :, 2:4] = PATTERN, 0.5, PATTERN  # widths 2, 6, 0, 4
+    s = CollectionSettings(T=7, amplitude=3.5, x0_amplitude=0.25, noise_std=noise_std)
+    ds = collect_trajectories(plant, s, idx, D, np.ones(4), seed=11, round_=2)
+    for r, (i, pr) in enumerate(zip(idx, [2, 6, 0, 4], strict=True)):
+        rng = subsystem_rng(11, int(i), 2)
+        x0 = rng.uniform(-0.25, 0.25, size=2)
+        np.testing.assert_array_equal(ds.U[r], rng.uniform(-3.5, 3.5, size=(1, 7)))
+        W = np.zeros((6, 7))
+        Wbar = np.zeros((6, 7))
+        if pr:
+            W[:pr] = rng.uniform(-1.0, 1.0, size=(pr, 7))
+            Wbar[:pr] = rng.uniform(-1.0, 1.0, size=(pr, 7))
+        np.testing.assert_array_equal(ds.W[r], W)
+        np.testing.assert_array_equal(ds.Wbar[r], Wbar)
+        if noise_std == 0:
+            np.testing.assert_array_equal(ds.X[r, :, 0], x0)
+            np.testing.assert_array_equal(ds.Xbar[r, :, 0], x0)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.longdouble])
+def test_collection_drift_is_the_plants_f(dtype):
+    """data._drift (the collection's compiled f) gives plant.f's numbers, bit for bit."""
+    from ddism_lab.data import _drift
+    from ddism_lab.plant import PlantSpec
+
+    spec = PlantSpec(
+        f=(
+            "2",
+            "sat(x1) - x3**3/7 + heaviside(x2)*clip(x1, -1, 2) + atan2(x1, x2) - exp(-x3) + pi",
+            "-x1 + sqrt(abs(x2)) + max(x1, x3) + log(1 + x2**2) + cos(x1*x2)",
+        ),
+        B=((0.0,), (1.0,), (0.0,)),
+        gamma=("0",),
+        gamma_bound=0.0,
+        name="drift_check",
+    )
+    rng = np.random.default_rng(3)
+    for plant in (Plant(spec), Plant(paper_plant_spec())):
+        n = plant.n_states
+        for shape in [(n,), (40, n), (3, 5, n)]:
+            X = rng.uniform(-5, 5, shape).astype(dtype)
+            a, b = plant.f(X), _drift(plant, X)
+            assert a.dtype == b.dtype and a.shape == b.shape
+            np.testing.assert_array_equal(a, b)
 
 
 @pytest.mark.parametrize("estimator", ["forward", "central", "savgol"])

@@ -36,6 +36,7 @@ __all__ = [
     "rounding_mismatch_bound",
     "precision_prescreen",
     "data_gains",
+    "b_disagreement",
     "ism_margin_batch",
     "region_samples",
     "noise_level",
@@ -162,14 +163,22 @@ class ISMDesign:
 
 
 def estimate_B(
-    Delta: np.ndarray, Deltabar: np.ndarray, E: np.ndarray, Ebar: np.ndarray, U: np.ndarray
+    Delta: np.ndarray,
+    Deltabar: np.ndarray,
+    E: np.ndarray,
+    Ebar: np.ndarray,
+    U: np.ndarray,
+    pinv_bar: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Data-based ``B_i`` (eq. ``lemma_B``) with ``Q_i`` from eq. ``lemma_eq2``.
 
     ``E = X^+ - D W`` and ``Ebar = bar X^+ - D bar W``. Works on one subsystem or a stack
     (leading axis S). Returns ``(B_hat, relative max-abs residual of Delta = Delta_bar Q)``.
+    ``pinv_bar``: ``np.linalg.pinv(Deltabar, rcond=1e-15)`` if already at hand.
     """
-    Q = np.linalg.pinv(Deltabar, rcond=1e-15) @ Delta  # Delta = Delta_bar Q (min-norm Q)
+    if pinv_bar is None:
+        pinv_bar = np.linalg.pinv(Deltabar, rcond=1e-15)
+    Q = pinv_bar @ Delta  # Delta = Delta_bar Q (min-norm Q)
     res_Q = np.abs(Deltabar @ Q - Delta).max(axis=(-1, -2)) / np.maximum(
         np.abs(Delta).max(axis=(-1, -2)), 1e-300
     )
@@ -223,6 +232,8 @@ class ISMBatch:
     res_Q: np.ndarray
     res_B: np.ndarray
     check_B: bool = True
+    #: ``res_B`` left to the caller (``design_ism_batch(defer_check=True)``)
+    deferred: bool = False
 
     def take(self, rows: np.ndarray) -> ISMBatch:
         """The designs of ``rows`` (an index or boolean mask over the stack)."""
@@ -234,6 +245,7 @@ class ISMBatch:
             res_Q=self.res_Q[rows],
             res_B=self.res_B[rows],
             check_B=self.check_B,
+            deferred=self.deferred,
         )
 
 
@@ -258,6 +270,28 @@ def joint_B(
     return AB[..., -m:]
 
 
+def _disagreement(B_hat: np.ndarray, Bj: np.ndarray) -> np.ndarray:
+    return np.abs(B_hat - Bj).max(axis=(1, 2)) / np.maximum(np.abs(Bj).max(axis=(1, 2)), 1e-300)
+
+
+def b_disagreement(
+    Delta: np.ndarray,
+    Deltabar: np.ndarray,
+    E: np.ndarray,
+    Ebar: np.ndarray,
+    U: np.ndarray,
+    B_hat: np.ndarray,
+) -> np.ndarray:
+    """Relative max-abs disagreement of ``B_hat`` with :func:`joint_B` per subsystem: (S,).
+
+    The ``res_B`` of :func:`design_ism_batch` (checked by ``design.verify`` against ``b_tol``).
+    """
+    if B_hat.shape[0] == 0:
+        return np.zeros(0)
+    with np.errstate(all="ignore"):
+        return _disagreement(B_hat, joint_B(Delta, Deltabar, E, Ebar, U))
+
+
 def design_ism_batch(
     Delta: np.ndarray,
     Deltabar: np.ndarray,
@@ -266,8 +300,16 @@ def design_ism_batch(
     U: np.ndarray,
     gamma_bound: np.ndarray,
     settings: ISMSettings,
+    pinv_bar: np.ndarray | None = None,
+    defer_check: bool = False,
 ) -> ISMBatch:
-    """Lemma 3 for a stack: ``B_i`` estimate, ``C_i`` with ``C_i B_i > 0``, ``Theta_i``."""
+    """Lemma 3 for a stack: ``B_i`` estimate, ``C_i`` with ``C_i B_i > 0``, ``Theta_i``.
+
+    ``pinv_bar`` (S, T, z): the pseudo-inverse of ``Deltabar`` if already at hand
+    (:func:`estimate_B`). ``defer_check`` (with ``b_estimator=lemma``): leave ``res_B`` NaN;
+    the caller computes it (:func:`b_disagreement`) for the rows it keeps (the precision
+    prescreen drops rows before the check matters).
+    """
     S, n = E.shape[:2]
     m = U.shape[1]
     status = np.full(S, int(Status.CERTIFIED), np.int8)
@@ -289,7 +331,7 @@ def design_ism_batch(
         )
     with np.errstate(all="ignore"):
         try:
-            B_hat, res_Q = estimate_B(Delta, Deltabar, E, Ebar, U)
+            B_hat, res_Q = estimate_B(Delta, Deltabar, E, Ebar, U, pinv_bar)
             C = choose_C(B_hat, settings)
         except np.linalg.LinAlgError as exc:
             nan = np.full(S, np.nan)
@@ -305,10 +347,12 @@ def design_ism_batch(
                 nan.copy(),
                 nan.copy(),
             )
-        Bj = joint_B(Delta, Deltabar, E, Ebar, U)
-        res_B = np.abs(B_hat - Bj).max(axis=(1, 2)) / np.maximum(
-            np.abs(Bj).max(axis=(1, 2)), 1e-300
-        )
+        deferred = defer_check and settings.b_estimator == "lemma"
+        if deferred:
+            res_B = np.full(S, np.nan)
+        else:
+            Bj = joint_B(Delta, Deltabar, E, Ebar, U)
+            res_B = _disagreement(B_hat, Bj)
         if settings.b_estimator == "joint":
             B_hat = Bj
             C = choose_C(B_hat, settings)
@@ -344,6 +388,7 @@ def design_ism_batch(
         res_Q,
         res_B,
         check_B=settings.b_estimator == "lemma",
+        deferred=deferred,
     )
 
 
@@ -399,16 +444,30 @@ def ism_margin_batch(CB: np.ndarray, Theta: np.ndarray, gamma_bound: np.ndarray)
     return Theta * lam - gamma_bound * np.linalg.norm(CB, 2, axis=(1, 2))
 
 
-def _region_features(dictionary, n: int, region: float, boundary: bool = False) -> np.ndarray:
-    """``Z(x)`` on :func:`region_samples` of the box, transposed: shape (z, P).
+#: _region_features by (id(dictionary), n, region, boundary): (dictionary, features)
+_FEATURES: dict[tuple, tuple] = {}
 
-    ``boundary``: only the samples on the box's faces (some ``|x_j| = region``).
+
+def _region_features(dictionary, n: int, region: float, boundary: bool = False) -> np.ndarray:
+    """``Z(x)`` on :func:`region_samples` of the box, transposed: shape (z, P), read-only.
+
+    ``boundary``: only the samples on the box's faces (some ``|x_j| = region``). Computed once
+    per dictionary object and box (every shard and round of a run screens the same box).
     """
+    key = (id(dictionary), int(n), float(region), bool(boundary))
+    hit = _FEATURES.get(key)
+    if hit is not None and hit[0] is dictionary:
+        return hit[1]
     X = region_samples(n, region)
     if boundary:
         X = X[np.any(np.abs(X) >= region, axis=1)]
     with np.errstate(all="ignore"):
-        return np.ascontiguousarray(np.asarray(dictionary.transform(X), float).T)
+        Z = np.ascontiguousarray(np.asarray(dictionary.transform(X), float).T)
+    Z.setflags(write=False)
+    if len(_FEATURES) > 64:
+        _FEATURES.clear()
+    _FEATURES[key] = (dictionary, Z)
+    return Z
 
 
 def _rounding_term(
@@ -543,17 +602,18 @@ def noise_level(
     return np.where(res > floor, res * normE / np.sqrt(dof), 0.0)
 
 
-def data_gains(Delta: np.ndarray, E: np.ndarray, n: int) -> np.ndarray:
+def data_gains(Delta: np.ndarray, E: np.ndarray, n: int, svd=None) -> np.ndarray:
     """``G = [Delta^+ [I; 0], G_2]`` from one SVD of ``Delta``: the data-only part of ``G_i``.
 
     ``G_2 = Delta^+ [0; I] + N Gamma`` with ``N`` the null space of ``Delta`` and the
     minimum-norm ``Gamma = -(E N)^+ E Delta^+ [0; I]`` (eqs. ``thm1``, ``thm2``: ``Delta G_2 =
     [0; I]``, ``E G_2 = 0`` in least squares), the solution ``design.iss.solve_g2`` computes;
     ``G_1 = Delta^+ [I; 0]`` is the minimum-norm part of ``G_1 = Y P`` (eq. ``thm3``), whose
-    null-space part the SDP chooses. ``Delta`` (S, z, T) of full row rank, ``E`` (S, n, T).
+    null-space part the SDP chooses. ``Delta`` (S, z, T) of full row rank, ``E`` (S, n, T);
+    ``svd``: ``np.linalg.svd(Delta)`` if already at hand.
     """
     S, z, T = Delta.shape
-    Uz, sv, Vt = np.linalg.svd(Delta)
+    Uz, sv, Vt = np.linalg.svd(Delta) if svd is None else svd
     Dp = np.swapaxes(Vt[:, :z], 1, 2) @ np.swapaxes(Uz / sv[:, None, :], 1, 2)  # (S, T, z)
     N = np.swapaxes(Vt[:, z:], 1, 2)  # (S, T, T - z)
     G = Dp.copy()
@@ -571,6 +631,7 @@ def precision_prescreen(
     ism: ISMBatch,
     gamma_bound: np.ndarray,
     settings: ISMSettings,
+    delta_svd=None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The precision screen predicted from the data alone, before the SDP (``ism.prescreen``).
 
@@ -595,6 +656,8 @@ def precision_prescreen(
         Lemma 3 for the same rows (:func:`design_ism_batch`).
     gamma_bound : ndarray, shape (S,)
     settings : ISMSettings
+    delta_svd : tuple of ndarray, optional
+        ``np.linalg.svd(Delta)`` if already at hand (:func:`data_gains`).
 
     Returns
     -------
@@ -609,7 +672,7 @@ def precision_prescreen(
     nan = np.full(S, np.nan)
     with np.errstate(all="ignore"):
         try:
-            G = data_gains(Delta, np.asarray(E, float), n)
+            G = data_gains(Delta, np.asarray(E, float), n, delta_svd)
         except np.linalg.LinAlgError:
             return nan, nan.copy(), nan.copy(), np.zeros(S, bool)
     noise = noise_level(res_data, E, dictionary.n_features, m)
