@@ -11,7 +11,8 @@ import tempfile
 from pathlib import Path
 from types import ModuleType
 
-from ddism_lab.simulate.codegen import _generate_module_source, _KernelSpec
+from ddism_lab.simulate.codegen import _KernelSpec
+from ddism_lab.simulate.kernel_source import _generate_module_source
 
 log = logging.getLogger("ddism_lab")
 
