@@ -159,3 +159,42 @@ def test_all_to_all_and_small_networks_run_one_step_at_a_time(monkeypatch):
     assert not calls
     _run(*_paper_like(ring(N, 0.01)), scenario="ism", x0=1.0, horizon=0.002)
     assert calls
+
+
+def test_inline_log_of_the_kernel_is_libms_log_bit_for_bit():
+    """The generated kernel's ``_fast_log`` (glibc's algorithm, operation for operation) against
+    ``math.log`` over the ranges the dictionaries reach (``1 + x^2`` from ``x`` near 0 to
+    ``5e5``), random positive bit patterns and the special values."""
+    import math
+
+    from numba import njit
+
+    from ddism_lab.simulate import _load_kernel_module
+
+    net, _ = _paper_like(ring(8, 0.01))
+    from ddism_lab.simulate.codegen import _KernelSpec
+
+    mod = _load_kernel_module(_KernelSpec.build(net.plant, net.dictionary, net.pattern))
+    fast = mod._fast_log
+
+    @njit
+    def both(xs, a, b):
+        for i in range(xs.size):
+            a[i] = fast(xs[i])
+            b[i] = math.log(xs[i])
+
+    rng = np.random.default_rng(5)
+    M = 400_000
+    xs = np.concatenate([
+        1.0 + rng.uniform(0.0, 0.07, M),  # the polynomial near 1
+        1.0 + rng.uniform(-1.0, 1.0, M) ** 2,
+        1.0 + (5e5 * rng.uniform(-1.0, 1.0, M)) ** 2,
+        np.exp(rng.uniform(-700.0, 700.0, M)),
+        rng.integers(0, 2**63 - 1, M, dtype=np.int64).view(np.float64),  # any sign-free bits
+        [0.0, -0.0, 1.0, -1.0, np.inf, -np.inf, np.nan, 5e-324, 2.2250738585072014e-308,
+         1.7976931348623157e308, 0.9375, 1.064453125, np.nextafter(1.064453125, 0.0)],
+    ])  # fmt: skip
+    a, b = np.empty_like(xs), np.empty_like(xs)
+    both(xs, a, b)
+    same = (a.view(np.int64) == b.view(np.int64)) | (np.isnan(a) & np.isnan(b))
+    assert same.all(), xs[~same][:5]
