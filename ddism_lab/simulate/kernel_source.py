@@ -29,7 +29,7 @@ from ddism_lab.simulate.codegen import (
     _partial_stores,
     _reduce_lines,
 )
-from ddism_lab.simulate.fastlog import FAST_LOG_SOURCE
+from ddism_lab.simulate.fastlog import FAST_LOG_VERSION
 from ddism_lab.simulate.params import kernel_arguments
 from ddism_lab.simulate.rng import rng_source
 from ddism_lab.simulate.straightline import _FAST_TRIG_SOURCE, _helpers_source
@@ -154,10 +154,11 @@ def _generate_module_source(sp: _KernelSpec) -> str:
         "import numpy as np",
         "from numba import njit, prange",
         "",
+        f"from ddism_lab.simulate.fastlog import _fast_log  # inline log, version {FAST_LOG_VERSION}",
+        "",
     )
     e(*rng_source().splitlines())
     e(*_FAST_TRIG_SOURCE.splitlines())
-    e(*FAST_LOG_SOURCE.splitlines())
     e("", *_helpers_source().splitlines(), "")
     for name, rk4 in (("advance_euler", False), ("advance_rk4", True)):
         for suffix in ("", "_par"):
