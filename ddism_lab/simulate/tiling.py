@@ -32,8 +32,8 @@ __all__ = ["Tiling", "plan_tiling", "untiled"]
 
 #: Bytes of a block's working set the plan aims at (half the 1 MB L2 of the measured core).
 CACHE_BYTES = 512 * 1024
-#: Steps per pass over a block.
-STEPS = 8
+#: Steps per pass over a block (8, 16 and 32 ran alike at N = 100,000; 1 was 20% slower).
+STEPS = 16
 #: Largest share of ghost rows (beside the N real rows) before the steps are halved.
 MAX_GHOST = 0.05
 
