@@ -154,7 +154,7 @@ def plain_loop_source(net) -> str:
     sp = _ClassSpec.build(net.plant, net.dictionary, net.pattern)
     n, m, z = sp.n, sp.m, sp.z
     L = ["import math", "import numpy as np", "from numba import njit", _FAST_TRIG_SOURCE,
-         "from ddism_lab.simulate.fastlog import _fast_log"]  # fmt: skip
+         "from ddism_lab.simulate.fastlog_llvm import _fast_log"]  # fmt: skip
     L += ["@njit(error_model='numpy')",
           "def plain(X, Xn, Zeta, K, CF, C, Theta, indptr, indices, weights, n_steps, dt):",
           "    N = X.shape[0]",

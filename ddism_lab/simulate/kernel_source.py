@@ -154,7 +154,8 @@ def _generate_module_source(sp: _KernelSpec) -> str:
         "import numpy as np",
         "from numba import njit, prange",
         "",
-        f"from ddism_lab.simulate.fastlog import _fast_log  # inline log, version {FAST_LOG_VERSION}",
+        f"from ddism_lab.simulate.fastlog_llvm import _fast_log  # inline log, version "
+        f"{FAST_LOG_VERSION}",
         "",
     )
     e(*rng_source().splitlines())
