@@ -30,7 +30,7 @@ import numpy as np
 
 __all__ = ["Tiling", "plan_tiling", "untiled"]
 
-#: Bytes of a block's working set the plan aims at (half the 1 MB L2 of the measured core).
+#: Bytes of a block's working set the plan aims at (the 512 KB L2 of one core of the measured EPYC).
 CACHE_BYTES = 512 * 1024
 #: Steps per pass over a block (8, 16 and 32 ran alike at N = 100,000; 1 was 20% slower).
 STEPS = 16
