@@ -21,6 +21,7 @@ Usage::
 
     OPENBLAS_NUM_THREADS=1 python experiments/bench_size.py            # n = 2, 4, 6, 8, 10
     OPENBLAS_NUM_THREADS=1 python experiments/bench_size.py --sizes 2 6 --N 20
+    OPENBLAS_NUM_THREADS=1 python experiments/bench_size.py --sizes 10 --families chain --inputs
 
 Columns: ``cert`` the fraction of subsystems certified and verified at the end, ``first`` in
 round 0, ``net`` whether Theorem 3's small-gain composition holds for the network, ``RT ms``
