@@ -383,6 +383,16 @@ def _design_classes(
         design.tuning = predicted.tuning
         for key, v in predicted.stage_s.items():
             design.stage_s[key] = design.stage_s.get(key, 0.0) + v
+    elif probe is not None and probe.untunable:  # predicted, and no kappa composes: said once
+        design.tuning = {
+            "fallback": {
+                "kappa": float(settings.kappa),
+                "reason": probe.message,
+                "predicted": True,
+                "certified": False,
+                "untunable": probe.untunable,
+            }
+        }
     elif _kappa_fallback_applies(design, settings, tune_samples):
         design = _redesign_with_tuned_kappa(design, settings, probe, log_fn)
     return design
@@ -463,6 +473,8 @@ class SmallGainProbe:
         ``alpha1(kappa, rows)`` on those data (:func:`ddism_lab.design.tuning.alpha1_sampler`).
     wall_s : float
         Seconds the probe took.
+    untunable : str
+        Why no tuned ``kappa_i`` can compose the network (set by the search).
     """
 
     index: np.ndarray
@@ -473,6 +485,7 @@ class SmallGainProbe:
     dataset: Any = None
     sampler: Any = None
     wall_s: float = 0.0
+    untunable: str = ""
 
 
 def probe_small_gain(network: Network, settings: RunSettings, n_samples: int) -> SmallGainProbe:
@@ -575,6 +588,7 @@ def _design_tuned(
     try:
         kappa, tuning = _searched_kappa(view, settings, probe)
     except ValueError as exc:
+        probe.untunable = str(exc)
         if log_fn:
             log_fn(f"kappa_i cannot be tuned ({exc}); keeping kappa={settings.kappa:g}")
         return None
@@ -613,6 +627,13 @@ def _searched_kappa(network: Network, settings: RunSettings, probe: SmallGainPro
     )
     kappa = choose_kappa(curve, inflow, mu=1.0)
     solved = np.isfinite(curve.alpha1)
+    a1k = np.interp(kappa, curve.kappa[solved], curve.alpha1[solved])  # kappa on the grid
+    margin = float(np.min(kappa - inflow / a1k))
+    if margin <= 0:  # eq. comp con fails at every kappa the samples allow: tuning cannot help
+        raise ValueError(
+            f"no kappa on the grid composes the samples: the best small-gain margin is "
+            f"{margin:.3g} < 0 (weaker coupling, i.e. smaller rho_i = ||D_i||^2 / mu_i, is needed)"
+        )
     return kappa, {
         "curve": {"kappa": curve.kappa[solved].tolist(), "alpha1": curve.alpha1[solved].tolist()},
         "kappa_min": float(kappa.min()),

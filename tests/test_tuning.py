@@ -121,3 +121,15 @@ def test_kappa_fallback_after_a_design_the_probe_did_not_foresee(monkeypatch):
     assert "small-gain" in m["tuning"]["fallback"]["reason"]
     assert any("designing again with kappa_i tuned" in line for line in res.log)
     assert m["design_wall_s"] >= m["tuning"]["fallback"]["first_wall_s"]
+
+
+def test_kappa_fallback_says_when_no_kappa_can_compose():
+    """Coupled so strongly that no kappa_i on the grid composes the samples: the design is the
+    configured kappa's, once, and metrics say why tuning could not help."""
+    res = _strongly_coupled("topology.weight=20")
+    m = res.metrics
+    assert not m["certified"] and len(m["rounds"]) == 1
+    fb = m["tuning"]["fallback"]
+    assert fb["predicted"] and not fb["certified"]
+    assert "no kappa on the grid composes" in fb["untunable"]
+    assert sum("kappa_i cannot be tuned" in line for line in res.log) == 1
