@@ -123,8 +123,7 @@ from ddism_lab.simulate.bounds import (
     transient_mismatch,
 )
 from ddism_lab.simulate.cache import _load_kernel_module
-from ddism_lab.simulate.codegen import _KernelSpec
-from ddism_lab.simulate.kernel_source import _generate_module_source
+from ddism_lab.simulate.codegen import _generate_module_source, _KernelSpec
 from ddism_lab.simulate.loop import SimResult, simulate
 from ddism_lab.simulate.rng import _stream_key, _uniform_np, draw_initial_states
 from ddism_lab.simulate.scenarios import simulate_from_config

@@ -11,8 +11,7 @@ import tempfile
 from pathlib import Path
 from types import ModuleType
 
-from ddism_lab.simulate.codegen import _KernelSpec
-from ddism_lab.simulate.kernel_source import _generate_module_source
+from ddism_lab.simulate.codegen import _generate_module_source, _KernelSpec
 
 log = logging.getLogger("ddism_lab")
 

@@ -4,8 +4,7 @@ The kernel spec (:class:`_KernelSpec`: classes of subsystems and the coupling ki
 the cached module; the ``_gen_*`` functions emit one step of the closed loop per class
 (coupling, plant and dictionary, controller, transient function, perturbation, mismatch,
 records and reductions) into one fused loop. Straight-line code from the expressions comes
-from :mod:`~ddism_lab.simulate.straightline`; :mod:`~ddism_lab.simulate.kernel_source` puts the
-kernels (and the time-tiled one) together into the generated module.
+from :mod:`~ddism_lab.simulate.straightline`.
 """
 
 from __future__ import annotations
@@ -18,9 +17,9 @@ import numpy as np
 
 from ddism_lab.dictionary import Dictionary
 from ddism_lab.plant import Plant, PlantSpec
-from ddism_lab.simulate.fastlog import fast_log_calls
 from ddism_lab.simulate.params import kernel_arguments
-from ddism_lab.simulate.straightline import _cse, _lin
+from ddism_lab.simulate.rng import rng_source
+from ddism_lab.simulate.straightline import _FAST_TRIG_SOURCE, _cse, _helpers_source, _lin
 
 log = logging.getLogger("ddism_lab")
 
@@ -150,7 +149,7 @@ class _KernelSpec:
         return sum(3 * c.gg_stride for c in self.classes)
 
 
-_KERNEL_VERSION = "13"
+_KERNEL_VERSION = "12"
 # the rows of a chunk as unsigned indices: numba then drops the negative-index wraparound of
 # every array access in the fused loop (``_i`` is only ever an index)
 _ROWS = "for _i in range(np.uint64(_lo), np.uint64(_hi)):"
@@ -239,15 +238,14 @@ def _gen_gamma_local(e: _Emitter, sp: _ClassSpec, goff: str) -> None:
 
 
 def _gen_plant_block(e: _Emitter, sp: _ClassSpec, *, with_dict: bool, tag: str) -> None:
-    """CSE'd plant drift ``_f{a}`` (+ dictionary ``_z{k}``) (+ local gamma ``_gp{c}``); sin, cos
-    and log inline (:mod:`~ddism_lab.simulate.straightline`, :mod:`~ddism_lab.simulate.fastlog`)."""
+    """CSE'd plant drift ``_f{a}`` (+ dictionary ``_z{k}``) (+ local gamma ``_gp{c}``)."""
     n = sp.n
     targets = [(f"_f{a}", s) for a, s in enumerate(sp.f_src)]
     if with_dict:
         targets += [(f"_z{n + k}", s) for k, s in enumerate(sp.dict_src)]
     if sp.gamma_mode == "local":
         targets += [(f"_gp{c}", s) for c, s in enumerate(sp.gamma_src)]
-    e(*fast_log_calls(_cse(targets, f"_t{tag}_", fast_trig=True)))
+    e(*_cse(targets, f"_t{tag}_", fast_trig=True))
     if with_dict:
         for a in range(n):
             e(f"_z{a} = x{a + 1}")
@@ -439,100 +437,96 @@ def _gen_class_chunks(e: _Emitter, sp: _ClassSpec) -> None:
 
 
 def _gen_stage1_class(e: _Emitter, sp: _ClassSpec, coupling: str, *, rk4: bool) -> None:
+    n, m = sp.n, sp.m
     _gen_class_chunks(e, sp)
     with e:
-        _gen_stage1_rows(e, sp, coupling, rk4=rk4)
-        e(*_partial_stores(f"_pb{sp.k} + _c"))
-
-
-def _partial_stores(row: str) -> list[str]:
-    """Store a chunk's partial reductions in ``_part[row]`` (the order :func:`_reduce_lines`
-    reads them)."""
-    names = ("_pms", "_pu2", "_px2", "_pv", "_pmx", "_pmg", "_pmd")
-    return [f"_part[{row}, {j}] = {v}" for j, v in enumerate(names)]
-
-
-def _gen_stage1_rows(e: _Emitter, sp: _ClassSpec, coupling: str, *, rk4: bool) -> None:
-    """Stage 1 of rows ``_lo.._hi`` (one chunk): the step and its partial reductions."""
-    n, m = sp.n, sp.m
-    if sp.loops:  # per chunk, so private to a thread of the parallel kernel
-        e(f"_Zs = np.empty({sp.z})", f"_Xs = np.empty({sp.n})", f"_Ds = np.empty({sp.n})")
-        e(f"_Ws = np.empty({sp.m})", f"_Vs = np.empty({sp.m})")
-    e(
-        "_pms = 0.0",
-        "_pu2 = 0.0",
-        "_px2 = 0.0",
-        "_pv = 0.0",
-        "_pmx = 0.0",
-        "_pmg = 0.0",
-        "_pmd = 0.0",
-    )
-    e(_ROWS)
-    with e.indent():
-        _gen_coupling(e, sp, "_X", coupling)
-        for a in range(n):
-            e(f"x{a + 1} = _X[_i, {a}]")
-        if sp.loops:
+        if sp.loops:  # per chunk, so private to a thread of the parallel kernel
+            e(f"_Zs = np.empty({sp.z})", f"_Xs = np.empty({sp.n})", f"_Ds = np.empty({sp.n})")
+            e(f"_Ws = np.empty({sp.m})", f"_Vs = np.empty({sp.m})")
+        e(
+            "_pms = 0.0",
+            "_pu2 = 0.0",
+            "_px2 = 0.0",
+            "_pv = 0.0",
+            "_pmx = 0.0",
+            "_pmg = 0.0",
+            "_pmd = 0.0",
+        )
+        e(_ROWS)
+        with e.indent():
+            _gen_coupling(e, sp, "_X", coupling)
             for a in range(n):
-                e(f"_Xs[{a}] = x{a + 1}")
-        e("t = _t")
-        for c in range(m):
-            e(f"_s{c} = 0.0")
-        e("if _is_ctrl:")
-        with e.indent():
-            _gen_plant_block(e, sp, with_dict=True, tag="c")
-            _gen_controller(e, sp, rk4=rk4)
-        e("else:")
-        with e.indent():
-            _gen_plant_block(e, sp, with_dict=False, tag="h")
-            for c in range(m):
-                e(f"_u{c} = _U[_i, {c}]")
-            e("if _ism:")
-            with e.indent():
-                _gen_sigma(e, sp, between=True)
-                for c in range(m):
-                    e(f"_us{c} = _Us[_i, {c}]", f"_zd{c} = _Zd[_i, {c}]")
-        e("if _ism and _commit:")
-        with e.indent():
-            _gen_mismatch(e, sp)
-        _gen_gamma_local(e, sp, sp.goff(0))
-        _gen_derivative(e, sp)
-        e("if _commit:")
-        with e.indent():
-            for a in range(n):
-                if rk4:
-                    e(f"_Acc[_i, {a}] = _d{a}", f"_XA[_i, {a}] = x{a + 1} + _hdt * _d{a}")
-                else:
-                    e(f"_Xn[_i, {a}] = x{a + 1} + _dt * _d{a}")
-        # reductions (every step) -------------------------------------------------
-        e("_pms = max(_pms, " + " + ".join(f"_s{c} * _s{c}" for c in range(m)) + ")")
-        e("_pu2 += " + " + ".join(f"_u{c} * _u{c}" for c in range(m)))
-        e("if _need_x2:")
-        with e.indent():
-            e("_px2 += " + " + ".join(f"x{a + 1} * x{a + 1}" for a in range(n)))
-        e("if _is_rec:")
-        with e.indent():
-            e("_pmg = max(_pmg, " + " + ".join(f"_g{c} * _g{c}" for c in range(m)) + ")")
+                e(f"x{a + 1} = _X[_i, {a}]")
             if sp.loops:
-                e("_a = _P[_i, 0] * x1 * x1")
-                e(f"for _kk in range(1, {n * n}):")
-                e(f"    _a += _P[_i, _kk] * _Xs[_kk // {n}] * _Xs[_kk % {n}]")
-                e("_pv += _a")
-            else:
-                terms = []
                 for a in range(n):
-                    for b in range(n):
-                        terms.append(f"_P[_i, {a * n + b}] * x{a + 1} * x{b + 1}")
-                e("_pv += " + " + ".join(terms))
-            for a in range(n):
-                e(f"_q = abs(x{a + 1})", "if _q > _pmx:", "    _pmx = _q")
-            e("_slot = _rep_slot[_i]")
-            e("if _slot >= 0:")
+                    e(f"_Xs[{a}] = x{a + 1}")
+            e("t = _t")
+            for c in range(m):
+                e(f"_s{c} = 0.0")
+            e("if _is_ctrl:")
+            with e.indent():
+                _gen_plant_block(e, sp, with_dict=True, tag="c")
+                _gen_controller(e, sp, rk4=rk4)
+            e("else:")
+            with e.indent():
+                _gen_plant_block(e, sp, with_dict=False, tag="h")
+                for c in range(m):
+                    e(f"_u{c} = _U[_i, {c}]")
+                e("if _ism:")
+                with e.indent():
+                    _gen_sigma(e, sp, between=True)
+                    for c in range(m):
+                        e(f"_us{c} = _Us[_i, {c}]", f"_zd{c} = _Zd[_i, {c}]")
+            e("if _ism and _commit:")
+            with e.indent():
+                _gen_mismatch(e, sp)
+            _gen_gamma_local(e, sp, sp.goff(0))
+            _gen_derivative(e, sp)
+            e("if _commit:")
             with e.indent():
                 for a in range(n):
-                    e(f"_rec_x[_r, _slot, {a}] = x{a + 1}")
-                for c in range(m):
-                    e(f"_rec_sigma[_r, _slot, {c}] = _s{c}", f"_rec_u[_r, _slot, {c}] = _u{c}")
+                    if rk4:
+                        e(f"_Acc[_i, {a}] = _d{a}", f"_XA[_i, {a}] = x{a + 1} + _hdt * _d{a}")
+                    else:
+                        e(f"_Xn[_i, {a}] = x{a + 1} + _dt * _d{a}")
+            # reductions (every step) -------------------------------------------------
+            e("_pms = max(_pms, " + " + ".join(f"_s{c} * _s{c}" for c in range(m)) + ")")
+            e("_pu2 += " + " + ".join(f"_u{c} * _u{c}" for c in range(m)))
+            e("if _need_x2:")
+            with e.indent():
+                e("_px2 += " + " + ".join(f"x{a + 1} * x{a + 1}" for a in range(n)))
+            e("if _is_rec:")
+            with e.indent():
+                e("_pmg = max(_pmg, " + " + ".join(f"_g{c} * _g{c}" for c in range(m)) + ")")
+                if sp.loops:
+                    e("_a = _P[_i, 0] * x1 * x1")
+                    e(f"for _kk in range(1, {n * n}):")
+                    e(f"    _a += _P[_i, _kk] * _Xs[_kk // {n}] * _Xs[_kk % {n}]")
+                    e("_pv += _a")
+                else:
+                    terms = []
+                    for a in range(n):
+                        for b in range(n):
+                            terms.append(f"_P[_i, {a * n + b}] * x{a + 1} * x{b + 1}")
+                    e("_pv += " + " + ".join(terms))
+                for a in range(n):
+                    e(f"_q = abs(x{a + 1})", "if _q > _pmx:", "    _pmx = _q")
+                e("_slot = _rep_slot[_i]")
+                e("if _slot >= 0:")
+                with e.indent():
+                    for a in range(n):
+                        e(f"_rec_x[_r, _slot, {a}] = x{a + 1}")
+                    for c in range(m):
+                        e(f"_rec_sigma[_r, _slot, {c}] = _s{c}", f"_rec_u[_r, _slot, {c}] = _u{c}")
+        e(
+            f"_part[_pb{sp.k} + _c, 0] = _pms",
+            f"_part[_pb{sp.k} + _c, 1] = _pu2",
+            f"_part[_pb{sp.k} + _c, 2] = _px2",
+            f"_part[_pb{sp.k} + _c, 3] = _pv",
+            f"_part[_pb{sp.k} + _c, 4] = _pmx",
+            f"_part[_pb{sp.k} + _c, 5] = _pmg",
+            f"_part[_pb{sp.k} + _c, 6] = _pmd",
+        )
 
 
 def _gen_stage(e: _Emitter, ks: _KernelSpec, src: str, tvar: str, stage: int, write: str) -> None:
@@ -636,7 +630,49 @@ def _gen_kernel(e: _Emitter, sp: _KernelSpec, name: str, *, rk4: bool) -> None:
                     for c in sp.classes:
                         _gen_globals_gamma_only(e, c, "_t + _dt", c.goff(2))
             _gen_stage1(e, sp, rk4=rk4)
-            e(*_reduce_lines(""))
+            e(
+                "_ms = 0.0",
+                "_su = 0.0",
+                "_sx = 0.0",
+                "_sv = 0.0",
+                "_mx = 0.0",
+                "_mg = 0.0",
+                "_md = 0.0",
+                "for _c in range(_npart):",
+                "    _su += _part[_c, 1]",
+                "    _sx += _part[_c, 2]",
+                "    _sv += _part[_c, 3]",
+                "    if _part[_c, 0] > _ms:",
+                "        _ms = _part[_c, 0]",
+                "    if _part[_c, 4] > _mx:",
+                "        _mx = _part[_c, 4]",
+                "    if _part[_c, 5] > _mg:",
+                "        _mg = _part[_c, 5]",
+                "    if _part[_c, 6] > _md:",
+                "        _md = _part[_c, 6]",
+                "if _ms > _acc[1]:",
+                "    _acc[1] = _ms",
+                "if _k >= _first_sigma and _ms > _acc[0]:",
+                "    _acc[0] = _ms",
+                "if _mg > _acc[5]:",
+                "    _acc[5] = _mg",
+                "if _md > _acc[6]:",
+                "    _acc[6] = _md",
+                "if _k >= _tail:",
+                "    _acc[3] += _sx",
+                "    _acc[4] += 1.0",
+                "if _is_rec:",
+                "    _rec_step[_r] = _k",
+                "    _rec_agg[_r, 0] = _sv",
+                "    _rec_agg[_r, 1] = math.sqrt(_sx)",
+                "    _rec_agg[_r, 2] = _mx",
+                "    _rec_agg[_r, 3] = math.sqrt(_ms)",
+                "    _rec_agg[_r, 4] = math.sqrt(_su / _N)",
+                "    _r += 1",
+                "if not _commit:",
+                "    break",
+                "_acc[2] += _su",
+            )
             if rk4:
                 _gen_globals_sums(e, sp, "_XA")
                 _gen_stage(
@@ -676,56 +712,6 @@ def _gen_kernel(e: _Emitter, sp: _KernelSpec, name: str, *, rk4: bool) -> None:
         e("return _r")
 
 
-def _reduce_lines(po: str) -> list[str]:
-    """One step's network-wide reductions from the chunk partials ``_part[po + c]`` (in chunk
-    order, so the sums do not depend on the schedule), the run accumulators and the recorded
-    aggregates; breaks out of the step loop after a record-only (uncommitted) step."""
-    lines = [
-        "_ms = 0.0",
-        "_su = 0.0",
-        "_sx = 0.0",
-        "_sv = 0.0",
-        "_mx = 0.0",
-        "_mg = 0.0",
-        "_md = 0.0",
-        "for _c in range(_npart):",
-        "    _su += _part[_c, 1]",
-        "    _sx += _part[_c, 2]",
-        "    _sv += _part[_c, 3]",
-        "    if _part[_c, 0] > _ms:",
-        "        _ms = _part[_c, 0]",
-        "    if _part[_c, 4] > _mx:",
-        "        _mx = _part[_c, 4]",
-        "    if _part[_c, 5] > _mg:",
-        "        _mg = _part[_c, 5]",
-        "    if _part[_c, 6] > _md:",
-        "        _md = _part[_c, 6]",
-        "if _ms > _acc[1]:",
-        "    _acc[1] = _ms",
-        "if _k >= _first_sigma and _ms > _acc[0]:",
-        "    _acc[0] = _ms",
-        "if _mg > _acc[5]:",
-        "    _acc[5] = _mg",
-        "if _md > _acc[6]:",
-        "    _acc[6] = _md",
-        "if _k >= _tail:",
-        "    _acc[3] += _sx",
-        "    _acc[4] += 1.0",
-        "if _is_rec:",
-        "    _rec_step[_r] = _k",
-        "    _rec_agg[_r, 0] = _sv",
-        "    _rec_agg[_r, 1] = math.sqrt(_sx)",
-        "    _rec_agg[_r, 2] = _mx",
-        "    _rec_agg[_r, 3] = math.sqrt(_ms)",
-        "    _rec_agg[_r, 4] = math.sqrt(_su / _N)",
-        "    _r += 1",
-        "if not _commit:",
-        "    break",
-        "_acc[2] += _su",
-    ]
-    return [ln.replace("_part[_c,", f"_part[{po}_c,") for ln in lines]
-
-
 def _gen_globals_gamma_only(e: _Emitter, sp: _ClassSpec, tvar: str, goff: str) -> None:
     m = sp.m
     if sp.gamma_mode == "global":
@@ -758,3 +744,39 @@ def _gen_globals_sums(e: _Emitter, ks: _KernelSpec, src: str) -> None:
         with e.indent():
             for a in range(n):
                 e(f"_S[{a}] += {src}[_i, {a}]")
+
+
+def _generate_module_source(sp: _KernelSpec) -> str:
+    """Source of the generated kernel module for ``sp``."""
+    e = _Emitter()
+    e(
+        f'"""Generated by ddism_lab.simulate (kernel version {_KERNEL_VERSION}); do not edit.',
+        "",
+        *(
+            line
+            for c in sp.classes
+            for line in (
+                f"class {c.k}: plant f: {list(c.f_src)}",
+                f"  dictionary terms: {list(c.dict_src)}",
+                f"  gamma ({c.gamma_mode}): {list(c.gamma_src)}",
+            )
+        ),
+        f"coupling: {sp.coupling}",
+        '"""',
+        "import math",
+        "",
+        "import numpy as np",
+        "from numba import njit, prange",
+        "",
+    )
+    e(*rng_source().splitlines())
+    e(*_FAST_TRIG_SOURCE.splitlines())
+    e("", *_helpers_source().splitlines(), "")
+    for name, rk4 in (("advance_euler", False), ("advance_rk4", True)):
+        for suffix in ("", "_par"):
+            _gen_kernel(e, sp, f"_{name}{suffix}_py", rk4=rk4)
+            e("")
+    for name in ("advance_euler", "advance_rk4"):
+        e(f'{name} = njit(cache=True, error_model="numpy")(_{name}_py)')
+        e(f'{name}_par = njit(cache=True, error_model="numpy", parallel=True)(_{name}_par_py)')
+    return "\n".join(e.lines) + "\n"

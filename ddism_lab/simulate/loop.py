@@ -54,7 +54,6 @@ from ddism_lab.simulate.settings import (
     _representative_rows,
     _steps_of,
 )
-from ddism_lab.simulate.tiling import Tiling, plan_tiling, untiled
 
 __all__ = ["SimResult", "simulate"]
 
@@ -219,16 +218,15 @@ def simulate(
         converge_tol=converge_tol, divergence_threshold=divergence_threshold, threads=threads,
     )  # fmt: skip
     ctx = _build_context(network, block, run.controller, reorder=run.engine == "numba")
-    plan = _tiling(ctx, run)
-    st = _initial_state(ctx, run, plan)
-    schedule = _schedule(ctx, run, plan)
+    st = _initial_state(ctx, run)
+    schedule = _schedule(ctx, run)
     checks = _Checks.of(ctx, run)
     checks.warn_before(run, float(ism_region))
     engine_ = make_engine(
         run.engine,
         ctx,
         ctx.spec,
-        _design_rows(ctx, run, plan),
+        _design_rows(ctx, run),
         schedule,
         integrator=run.integrator,
         threads=run.threads,
@@ -365,32 +363,8 @@ def _zeta0(ctx: _Context, X0s: np.ndarray) -> np.ndarray:
     return out
 
 
-def _tiling(ctx: _Context, run: _Run) -> Tiling:
-    """The time tiling of the one-thread Euler kernel of a one-class network coupled by a
-    pattern (:func:`~ddism_lab.simulate.tiling.plan_tiling`), else one step at a time."""
-    args = (ctx.indptr, ctx.indices, ctx.weights)
-    if not (
-        run.engine == "numba" and run.integrator == "euler" and run.threads == 1
-        and ctx.coupling == "pattern" and not ctx.a2a and ctx.N > _CHUNK
-    ):  # fmt: skip
-        return untiled(ctx.N, _CHUNK, *args)
-    n, m = ctx.n, ctx.m
-    deg = ctx.indices.size / max(ctx.N, 1)
-    # what a row's step reads and writes: design, P, x (both buffers), zeta/u/held, CSR, slots
-    row_bytes = 8 * (ctx.PR.shape[1] + ctx.P.shape[1] + 2 * n + 4 * m + 1 + 2 * deg + 2)
-    return plan_tiling(*args, ctx.N, chunk=_CHUNK, row_bytes=int(row_bytes))
-
-
-def _with_ghosts(a: np.ndarray, plan: Tiling) -> np.ndarray:
-    """``a`` (one row per storage row) followed by the rows of the plan's ghosts."""
-    if plan.ghost.size == 0 or a.shape[0] == 1:
-        return a
-    return np.ascontiguousarray(np.concatenate([a, a[plan.ghost]]))
-
-
-def _initial_state(ctx: _Context, run: _Run, plan: Tiling) -> State:
-    """``x(0)`` in storage order, ``zeta(0) = -C x(0)`` (so ``sigma(0) = 0``) and scratch
-    (with the rows of the tiling's ghosts, which the kernel sets at every tile)."""
+def _initial_state(ctx: _Context, run: _Run) -> State:
+    """``x(0)`` in storage order, ``zeta(0) = -C x(0)`` (so ``sigma(0) = 0``) and scratch."""
     N, n, m = ctx.N, ctx.n, ctx.m
     X0s = np.ascontiguousarray(run.X0[ctx.order])  # storage order (see _locality_order)
     buf = (N, n) if run.integrator == "rk4" else (1, n)
@@ -406,30 +380,28 @@ def _initial_state(ctx: _Context, run: _Run, plan: Tiling) -> State:
         CPH, SPH = np.cos(phase)[ctx.order], np.sin(phase)[ctx.order]
         for c in ctx.classes:  # unused phases of narrower classes
             CPH[c.rows, c.m :] = SPH[c.rows, c.m :] = 0.0
-    X = _with_ghosts(X0s, plan)
-    rows = X.shape[0]
     return State(
-        X=X,
-        Xn=np.empty_like(X),
+        X=X0s.copy(),
+        Xn=np.empty_like(X0s),
         XA=np.zeros(buf),
         XB=np.zeros(buf),
         Acc=np.zeros(buf),
-        Zeta=_with_ghosts(_zeta0(ctx, X0s) if run.ism else np.zeros((N, m)), plan),
-        U=np.zeros((rows, m)),
-        Us=np.zeros((rows, m) if run.ism else (1, m)),
-        Zd=np.zeros((rows, m) if run.ism else (1, m)),
-        G=np.zeros((rows, m) if pert.kind == "random" else (1, m)),
-        CPH=_with_ghosts(CPH, plan),
-        SPH=np.zeros((1, m)) if pert.kind != "sine" else _with_ghosts(SPH, plan),
+        Zeta=_zeta0(ctx, X0s) if run.ism else np.zeros((N, m)),
+        U=np.zeros((N, m)),
+        Us=np.zeros((N, m) if run.ism else (1, m)),
+        Zd=np.zeros((N, m) if run.ism else (1, m)),
+        G=np.zeros((N, m) if pert.kind == "random" else (1, m)),
+        CPH=CPH,
+        SPH=np.zeros((1, m)) if pert.kind != "sine" else SPH,
         S=np.zeros(n),
         gg=np.zeros(ctx.spec.gg_size),
-        part=np.zeros((plan.steps * ((N + _CHUNK - 1) // _CHUNK + len(ctx.classes)), 7)),
+        part=np.zeros(((N + _CHUNK - 1) // _CHUNK + len(ctx.classes), 7)),
         acc=np.zeros(len(ACC_SLOTS)),
         key=np.array([_stream_key(run.seed, "random", pert.seed)], dtype=np.uint64),
     )
 
 
-def _schedule(ctx: _Context, run: _Run, plan: Tiling) -> Schedule:
+def _schedule(ctx: _Context, run: _Run) -> Schedule:
     """The fixed settings the engines read, by name."""
     pert = run.perturbation
     return Schedule(
@@ -452,32 +424,24 @@ def _schedule(ctx: _Context, run: _Run, plan: Tiling) -> Schedule:
         omega=float(pert.frequency),
         t_step=float(pert.time),
         a2a_weight=float(ctx.a2a_weight),
-        tile=plan.steps,
     )
 
 
-def _design_rows(ctx: _Context, run: _Run, plan: Tiling) -> DesignArrays:
-    """The design and the interconnection in storage order, the recorded slots and the time
-    tiling (its ghost rows: copies of their sources' design rows, never recorded)."""
+def _design_rows(ctx: _Context, run: _Run) -> DesignArrays:
+    """The design and the interconnection in storage order, and the recorded slots."""
     rep_slot = np.full(ctx.N, -1, np.int64)
     rep_slot[run.rows] = np.arange(run.rows.size)
-    rep_slot = rep_slot[ctx.order]
-    if plan.ghost.size:
-        rep_slot = np.concatenate([rep_slot, np.full(plan.ghost.size, -1, np.int64)])
     return DesignArrays(
-        PR=_with_ghosts(ctx.PR, plan),
-        P=_with_ghosts(ctx.P, plan),
-        indptr=plan.indptr,
-        indices=plan.indices,
-        weights=plan.weights,
+        PR=ctx.PR,
+        P=ctx.P,
+        indptr=ctx.indptr,
+        indices=ctx.indices,
+        weights=ctx.weights,
         comps=ctx.comps,
         sbase=ctx.sbase,
         bounds=ctx.bounds,
-        gid=_with_ghosts(ctx.order, plan),
-        rep_slot=rep_slot,
-        seg=plan.seg,
-        bseg=plan.bseg,
-        ghost=plan.ghost,
+        gid=ctx.order,
+        rep_slot=rep_slot[ctx.order],
     )
 
 
@@ -614,7 +578,7 @@ def _advance_blocks(
             cb(chunk)
         k += n_adv
         out.steps = k
-        xmax = float(np.abs(st.X[: ctx.N]).max())
+        xmax = float(np.abs(st.X).max())
         if not math.isfinite(xmax) or xmax > run.divergence_threshold:
             out.status = "diverged"
             out.message = (
@@ -654,8 +618,8 @@ def _summarise(
     N = ctx.N
     inv = np.empty(N, np.int64)
     inv[ctx.order] = np.arange(N)
-    finite = bool(np.isfinite(st.X[:N]).all())
-    X, Zeta = st.X[:N].copy(), st.Zeta[:N].copy()
+    finite = bool(np.isfinite(st.X).all())
+    X, Zeta = st.X.copy(), st.Zeta.copy()
     n_states = 0
     V_final = 0.0
     with np.errstate(invalid="ignore", over="ignore"):

@@ -14,7 +14,7 @@ after the fields (``_X``, ``_PR``, ``_rec_x``, ``_step0``, ``_dt``, ...; see
 Examples
 --------
 >>> kernel_arguments()[:3], kernel_arguments()[-2:]
-(['_X', '_Xn', '_XA'], ['_a2a_weight', '_tile'])
+(['_X', '_Xn', '_XA'], ['_t_step', '_a2a_weight'])
 """
 
 from __future__ import annotations
@@ -92,12 +92,6 @@ class DesignArrays(NamedTuple):
     the row ranges of the classes (``[0, N]`` for one), ``gid`` the subsystem index of each
     row (random streams are keyed by it) and ``rep_slot`` the recorded slot of each row (-1:
     not recorded).
-
-    The time-tiled Euler kernel (:mod:`~ddism_lab.simulate.kernel_source`) also reads the plan
-    of :func:`~ddism_lab.simulate.tiling.plan_tiling`: ``seg`` (rows ``lo, hi`` and chunk of
-    each segment, -1 for a block's ghost rows), ``bseg`` (the segments of each block) and
-    ``ghost`` (the source row of each ghost row ``N + g``; the per-row arrays then have
-    ``N + len(ghost)`` rows, the ghosts' design rows copied from their sources).
     """
 
     PR: np.ndarray
@@ -110,9 +104,6 @@ class DesignArrays(NamedTuple):
     bounds: np.ndarray
     gid: np.ndarray
     rep_slot: np.ndarray
-    seg: np.ndarray
-    bseg: np.ndarray
-    ghost: np.ndarray
 
 
 class Records(NamedTuple):
@@ -179,8 +170,6 @@ class Schedule(NamedTuple):
         Sine frequency, step switch-on time.
     a2a_weight : float
         Weight of the all-to-all coupling.
-    tile : int
-        Steps per pass over a block of the time-tiled kernel (1: one step at a time).
     """
 
     k_final: int
@@ -200,7 +189,6 @@ class Schedule(NamedTuple):
     omega: float
     t_step: float
     a2a_weight: float
-    tile: int
 
 
 def kernel_arguments() -> list[str]:
