@@ -467,8 +467,8 @@ class SmallGainProbe:
         Every sample is feasible and some ``Xi_j >= 0``: the network's composition would fail.
     message : str
         Why it fails (empty when it does not).
-    dataset : Dataset
-        The samples' data (the tuner's seed stream).
+    inflow : ndarray, shape (N,)
+        ``sum_{i receives x_j} rho_i`` of every subsystem (eq. ``comp con``).
     sampler : callable
         ``alpha1(kappa, rows)`` on those data (:func:`ddism_lab.design.tuning.alpha1_sampler`).
     wall_s : float
@@ -482,7 +482,7 @@ class SmallGainProbe:
     Xi: np.ndarray
     fails: bool
     message: str
-    dataset: Any = None
+    inflow: np.ndarray
     sampler: Any = None
     wall_s: float = 0.0
     untunable: str = ""
@@ -519,7 +519,7 @@ def probe_small_gain(network: Network, settings: RunSettings, n_samples: int) ->
             f"(alpha1 = {a1[j]:.4g}, inflow = {inflow[idx[j]]:.4g}); the small-gain condition "
             "would fail"
         )
-    return SmallGainProbe(idx, a1, Xi, fails, msg, ds, sampler, time.perf_counter() - t0)
+    return SmallGainProbe(idx, a1, Xi, fails, msg, inflow, sampler, time.perf_counter() - t0)
 
 
 def _redesign_with_tuned_kappa(
@@ -583,10 +583,10 @@ def _design_tuned(
     log_fn: Callable[[str], None] | None,
 ) -> NetworkDesign | None:
     """The network designed with ``kappa_i`` searched on the probe's samples (None: no kappa
-    on the grid is feasible for them)."""
+    on the grid is feasible for them or composes them; ``probe.untunable`` says which)."""
     view = network.class_view(0)
     try:
-        kappa, tuning = _searched_kappa(view, settings, probe)
+        kappa, tuning = _searched_kappa(probe)
     except ValueError as exc:
         probe.untunable = str(exc)
         if log_fn:
@@ -611,13 +611,12 @@ def _design_tuned(
     return design
 
 
-def _searched_kappa(network: Network, settings: RunSettings, probe: SmallGainProbe):
+def _searched_kappa(probe: SmallGainProbe):
     """``kappa_i`` from :func:`ddism_lab.design.tuning.alpha1_search` on the probe's data."""
     from ddism_lab.design.tuning import alpha1_search, choose_kappa
 
     t0 = time.perf_counter()
-    rho = network.D_norm() ** 2 / settings.mu
-    inflow = network.interconnection.out_sum(rho)
+    inflow = probe.inflow
     a1 = np.where(np.isfinite(probe.alpha1), probe.alpha1, np.inf)
     # the samples agree to 4 digits at the configured kappa (exact data: the SDP's optimum does
     # not depend on the data, they differ by the solver's tolerance): one curve, the lead's

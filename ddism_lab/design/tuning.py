@@ -11,8 +11,9 @@ the per-subsystem optima. ``alpha1(kappa)`` is sampled on a grid from the SDP of
 subsystems of a class (the most conservative value is kept); the final design re-solves and
 re-verifies every subsystem with its chosen ``kappa_j``, so the reported margin is the one
 actually certified. :func:`alpha1_search` samples the same curve only where the network
-margin's search needs it (``design.kappa_fallback``). ``mu_i`` is left alone: scaling ``(Phi_i, Y_i, mu_i)`` together leaves
-``rho_i / alpha1_i`` unchanged for uniform ``mu`` (NUMERICS.md), so it is a normalisation.
+margin's search needs it (``design.kappa_fallback``). ``mu_i`` is left alone: scaling
+``(Phi_i, Y_i, mu_i)`` together leaves ``rho_i / alpha1_i`` unchanged for uniform ``mu``
+(NUMERICS.md), so it is a normalisation.
 """
 
 from __future__ import annotations
@@ -23,7 +24,14 @@ import numpy as np
 
 from ddism_lab.design.iss import ISSSettings, data_matrices, solve_iss_batch
 
-__all__ = ["KappaCurve", "alpha1_curve", "alpha1_search", "choose_kappa", "DEFAULT_GRID"]
+__all__ = [
+    "KappaCurve",
+    "alpha1_curve",
+    "alpha1_sampler",
+    "alpha1_search",
+    "choose_kappa",
+    "DEFAULT_GRID",
+]
 
 DEFAULT_GRID = np.geomspace(0.01, 30.0, 61)
 
@@ -163,7 +171,7 @@ def alpha1_search(
         points.append(grid.size - 1)
     for i in points:
         g = margin(i)
-        if not np.isfinite(g) and not (np.isfinite(lead_a1[i]) and lead_a1[i] > 0):
+        if not np.isfinite(g):
             limit = i  # infeasible here, hence at every larger kappa
             break
         falls = falls + 1 if g < prev else 0
