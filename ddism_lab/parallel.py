@@ -151,14 +151,22 @@ def shutdown_workers(*, kill: bool = False) -> None:
     """End the run's worker processes: the loky executor and the Dask client/cluster.
 
     ``kill=True`` (on a signal or an error) terminates loky workers at once, then any child
-    process still alive; otherwise idle workers are stopped without waiting.
+    process still alive; otherwise the idle workers are stopped and waited for, and joblib's
+    memmapping folder is deleted.
     """
     try:
         from joblib.externals.loky import reusable_executor
 
         ex = getattr(reusable_executor, "_executor", None)
         if ex is not None:
-            ex.shutdown(wait=False, kill_workers=kill)
+            # joblib's terminate waits for the workers and deletes the memmapping folder: the
+            # console script ends with os._exit, so neither may be left to atexit (the
+            # resource tracker then warned of leaked semlocks and folders after every run)
+            stop = getattr(ex, "terminate", None)
+            if stop is not None:
+                stop(kill_workers=kill)
+            else:
+                ex.shutdown(wait=not kill, kill_workers=kill)
             reusable_executor._executor = None
     except Exception:  # noqa: BLE001 - best effort on the way out
         pass

@@ -309,3 +309,13 @@ def test_progress_prints_plain_lines_when_not_a_terminal(monkeypatch):
     bar = progress(total=1, desc="x", file=io.StringIO())
     assert type(bar).__name__ == "tqdm" or "tqdm" in type(bar).__module__
     bar.close()
+
+
+def test_a_run_with_design_workers_ends_without_resource_warnings(tmp_path):
+    """The console script ends with ``os._exit``: the loky workers and joblib's memmapping
+    folder are cleaned up before it, so loky's resource tracker has nothing to warn about."""
+    proc = ddism_lab(
+        tmp_path, "experiment=smoke", "parallel.n_jobs=2", "parallel.shard_size=4", "sim=none"
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "leaked" not in proc.stderr and "UserWarning" not in proc.stderr, proc.stderr
