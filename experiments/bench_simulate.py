@@ -144,14 +144,17 @@ def hetero_vs_homogeneous(ring_res, rows: list, horizon: float) -> None:
 
 def plain_loop_source(net) -> str:
     """A plain fused numba loop over the same closed loop (ISM, Euler, h = dt, the plant's
-    x-free perturbation, CSR coupling): no recording, reductions, branches or checks. What
-    one core can do with these dynamics, the limit the kernel is measured against."""
+    x-free perturbation, CSR coupling; the kernel's inline sin, cos and log): no recording,
+    reductions, branches or checks, one step at a time. What one core can do with these
+    dynamics step by step, the limit the kernel is measured against."""
     from ddism_lab.simulate.codegen import _ClassSpec
+    from ddism_lab.simulate.fastlog import fast_log_calls
     from ddism_lab.simulate.straightline import _FAST_TRIG_SOURCE, _cse, _lin
 
     sp = _ClassSpec.build(net.plant, net.dictionary, net.pattern)
     n, m, z = sp.n, sp.m, sp.z
-    L = ["import math", "import numpy as np", "from numba import njit", _FAST_TRIG_SOURCE]
+    L = ["import math", "import numpy as np", "from numba import njit", _FAST_TRIG_SOURCE,
+         "from ddism_lab.simulate.fastlog_llvm import _fast_log"]  # fmt: skip
     L += ["@njit(error_model='numpy')",
           "def plain(X, Xn, Zeta, K, CF, C, Theta, indptr, indices, weights, n_steps, dt):",
           "    N = X.shape[0]",
@@ -171,7 +174,7 @@ def plain_loop_source(net) -> str:
     body += [f"x{a + 1} = X[i, {a}]" for a in range(n)]
     targets = [(f"f{a}", f) for a, f in enumerate(sp.f_src)]
     targets += [(f"z{n + k}", d) for k, d in enumerate(sp.dict_src)]
-    body += _cse(targets, "_t", fast_trig=True)
+    body += fast_log_calls(_cse(targets, "_t", fast_trig=True))  # the kernel's inline log
     body += [f"z{a} = x{a + 1}" for a in range(n)]
     for c in range(m):
         body.append(f"u{c} = " + " + ".join(f"K[i, {c}, {k}] * z{k}" for k in range(z)))

@@ -17,6 +17,7 @@ import numpy as np
 
 from ddism_lab.dictionary import Dictionary
 from ddism_lab.plant import Plant, PlantSpec
+from ddism_lab.simulate.fastlog import FAST_LOG_VERSION, fast_log_calls
 from ddism_lab.simulate.params import kernel_arguments
 from ddism_lab.simulate.rng import rng_source
 from ddism_lab.simulate.straightline import _FAST_TRIG_SOURCE, _cse, _helpers_source, _lin
@@ -149,7 +150,7 @@ class _KernelSpec:
         return sum(3 * c.gg_stride for c in self.classes)
 
 
-_KERNEL_VERSION = "12"
+_KERNEL_VERSION = "13"
 # the rows of a chunk as unsigned indices: numba then drops the negative-index wraparound of
 # every array access in the fused loop (``_i`` is only ever an index)
 _ROWS = "for _i in range(np.uint64(_lo), np.uint64(_hi)):"
@@ -238,14 +239,15 @@ def _gen_gamma_local(e: _Emitter, sp: _ClassSpec, goff: str) -> None:
 
 
 def _gen_plant_block(e: _Emitter, sp: _ClassSpec, *, with_dict: bool, tag: str) -> None:
-    """CSE'd plant drift ``_f{a}`` (+ dictionary ``_z{k}``) (+ local gamma ``_gp{c}``)."""
+    """CSE'd plant drift ``_f{a}`` (+ dictionary ``_z{k}``) (+ local gamma ``_gp{c}``); sin, cos
+    and log inline (:mod:`~ddism_lab.simulate.straightline`, :mod:`~ddism_lab.simulate.fastlog`)."""
     n = sp.n
     targets = [(f"_f{a}", s) for a, s in enumerate(sp.f_src)]
     if with_dict:
         targets += [(f"_z{n + k}", s) for k, s in enumerate(sp.dict_src)]
     if sp.gamma_mode == "local":
         targets += [(f"_gp{c}", s) for c, s in enumerate(sp.gamma_src)]
-    e(*_cse(targets, f"_t{tag}_", fast_trig=True))
+    e(*fast_log_calls(_cse(targets, f"_t{tag}_", fast_trig=True)))
     if with_dict:
         for a in range(n):
             e(f"_z{a} = x{a + 1}")
@@ -767,6 +769,9 @@ def _generate_module_source(sp: _KernelSpec) -> str:
         "",
         "import numpy as np",
         "from numba import njit, prange",
+        "",
+        f"from ddism_lab.simulate.fastlog_llvm import _fast_log  # inline log, version "
+        f"{FAST_LOG_VERSION}",
         "",
     )
     e(*rng_source().splitlines())
