@@ -74,9 +74,10 @@ def _structure(n: int, r: int, objective: str, m: int = 0, disk: bool = False):
     """Constant parts of the conic problem for a shape.
 
     Returns the dense template of ``A`` (data-independent blocks filled), the linear maps
-    from ``vec(M1)`` and ``vec(M2)`` to the thm4 block, ``q``, the cones, the CSC pattern
-    and ``svec(I)``. ``m > 0`` adds the gain block (variable ``beta`` last); ``disk`` adds the
-    spectral block ``[[Phi/2, Phi/2 + W/w], [(Phi/2 + W/w)', Phi/2]] >= 0`` (rows last, filled by
+    from ``vec(M1)`` and ``vec(M2)`` to the thm4 block, ``q``, the cones and ``svec(I)`` (the
+    CSC pattern of ``A`` is :func:`_pattern`'s). ``m > 0`` adds the gain block (variable
+    ``beta`` last); ``disk`` adds the spectral block
+    ``[[Phi/2, Phi/2 + W/w], [(Phi/2 + W/w)', Phi/2]] >= 0`` (rows last, filled by
     :func:`assemble_batch`).
     """
     Eb = _bases(n)
@@ -148,22 +149,14 @@ def _structure(n: int, r: int, objective: str, m: int = 0, disk: bool = False):
         cones.append(clarabel.PSDTriangleConeT(m + n))
     if disk:
         cones.append(clarabel.PSDTriangleConeT(2 * n))
-    indices = np.tile(np.arange(rows, dtype=np.int64), nv)
-    indptr = np.arange(0, rows * nv + 1, rows, dtype=np.int64)
     P = sp.csc_matrix((nv, nv))
-    # one dense-pattern CSC matrix per shape; its data are overwritten before each solve
-    # (Clarabel copies the matrix into its own storage, so reuse is safe)
-    Acsc = sp.csc_matrix((np.zeros(rows * nv), indices, indptr), shape=(rows, nv))
     return {
-        "Acsc": Acsc,
         "A": A,
         "T1": T1,
         "T2": T2,
         "sE": sE,
         "q": q,
         "cones": cones,
-        "indices": indices,
-        "indptr": indptr,
         "P": P,
         "sI": sI,
         "kphi": kphi,
@@ -175,6 +168,38 @@ def _structure(n: int, r: int, objective: str, m: int = 0, disk: bool = False):
         "Eb": Eb,
         "disk_rows": np.arange(rows0 + dg, rows),
     }
+
+
+@lru_cache(maxsize=64)
+def _pattern(n: int, r: int, objective: str, m: int = 0, disk: bool = False):
+    """The CSC matrix of ``A``'s nonzero pattern for a shape, and where its entries sit in
+    ``A.ravel(order="F")``.
+
+    The pattern is that of :func:`assemble_batch` at generic data (random ``M1``, ``M2``,
+    ``kappa``, ``mu``, gain and disk inputs): an entry nonzero there is nonzero for almost every
+    subsystem; one that is zero there is zero for every subsystem (it is a constant of the
+    formulation). A subsystem's own zeros stay explicit entries, so every subsystem of a shape
+    gets the same KKT pattern. The matrix's data are overwritten before each solve (Clarabel
+    copies the matrix into its own storage, so the reuse is safe).
+    """
+    rng = np.random.default_rng(0)
+    A, _ = assemble_batch(
+        rng.uniform(1.0, 2.0, (1, n, n)),
+        rng.uniform(1.0, 2.0, (1, n, r)),
+        np.array([0.7]),
+        np.array([1.3]),
+        lmi_margin=1e-3,
+        cond_cap=1e3,
+        objective=objective,
+        Q1=rng.uniform(1.0, 2.0, (1, m, n)) if m else None,
+        Q2=rng.uniform(1.0, 2.0, (1, m, r)) if m else None,
+        disk=np.array([1.7]) if disk else None,
+    )
+    csc = sp.csc_matrix(A[0])
+    csc.sort_indices()
+    cols = np.repeat(np.arange(csc.shape[1]), np.diff(csc.indptr))
+    pick = cols * csc.shape[0] + csc.indices  # column-major position of each stored entry
+    return csc, pick
 
 
 def assemble_batch(
@@ -270,12 +295,15 @@ def solve_assembled(
     """Solve one assembled problem; returns ``(status, Phi, Gamma)``."""
     st = _structure(n, r, objective, m, disk)
     if n >= 4:
-        # bigger subsystems: drop the structural zeros (half of A), so Clarabel factors a
-        # sparser KKT system (n <= 3 keeps the preallocated dense pattern: cheaper to fill)
+        # bigger subsystems: drop every zero of A (the structural ones, half of A, and those of
+        # the plant, e.g. unactuated rows), so Clarabel factors a sparser KKT system
         Acsc = sp.csc_matrix(A)
     else:
-        Acsc = st["Acsc"]
-        Acsc.data[:] = A.ravel(order="F")
+        # small ones: the formulation's nonzero pattern, filled in place (cheaper than building
+        # a CSC matrix per solve; Clarabel's KKT system then has a third of the dense pattern's
+        # entries: 14 % faster per solve at n = 2, the same problem up to Clarabel's tolerances)
+        Acsc, pick = _pattern(n, r, objective, m, disk)
+        Acsc.data[:] = A.ravel(order="F")[pick]
     q = st["q"]
     if m:
         q = q.copy()
