@@ -33,12 +33,18 @@ one thread with the default recording (10 representatives, every 10th step), rep
 wall time, the kernel's subsystem-steps/s and the peak RSS above the RSS before the run.
 
 ``--cold`` runs the default experiment (``ddism-lab`` with no overrides but the run dir) once
-with empty numba / kernel / bytecode caches (``NUMBA_CACHE_DIR``, ``DDISM_LAB_KERNEL_CACHE`` and
-``PYTHONPYCACHEPREFIX`` pointed at new temporary folders, so nothing shared is deleted), then
-once more warm, and reports both wall times and where the time went (the run log's timestamps
+with empty numba / kernel / matplotlib caches (``NUMBA_CACHE_DIR``, ``DDISM_LAB_KERNEL_CACHE`` and
+``MPLCONFIGDIR`` pointed at new temporary folders, so nothing shared is deleted), then once more
+warm, and reports both wall times and where the time went (the run log's timestamps
 of the design, the kernel compile and the scenarios). The kernel compiles in a scenario worker
 while the design runs; "kernel compile after the design end" is the part of it that delays the
 scenarios. ``--cold-repeat K`` repeats the cold/warm pair K times (medians in the table).
+The installed packages keep their bytecode: ``pip install`` writes it, so a fresh machine has it.
+``--cold-bytecode`` also points ``PYTHONPYCACHEPREFIX`` at an empty folder (the study's setting
+until 2026-12-22). Where ``PYTHONDONTWRITEBYTECODE`` is set, as in this project's sessions, the
+folder then stays empty, and every import of every process compiles from source, warm runs
+included (measured: 4.8-5.2 s instead of 1.5 s to import ddism_lab.cli, cvxpy and numba; the
+default run 21-25 s instead of 12-13 s warm).
 """
 
 from __future__ import annotations
@@ -314,19 +320,25 @@ def cold_breakdown(run: Path, t_start: float, wall: float) -> dict:
 
 
 def cold_study(
-    out: Path, overrides: list[str], *, repeat: int = 1, against: Path | None = None
+    out: Path,
+    overrides: list[str],
+    *,
+    repeat: int = 1,
+    against: Path | None = None,
+    bytecode: bool = False,
 ) -> pd.DataFrame:
     """The default experiment, once with empty caches and once warm, with the log's timeline.
 
     ``repeat`` pairs (each with new empty caches); ``against`` another checkout of the project
     (e.g. a worktree of main) run the same way, interleaved with this one (its rows are
-    labelled ``base``), so both are measured at the same load.
+    labelled ``base``), so both are measured at the same load. ``bytecode`` empties the
+    bytecode cache too (``PYTHONPYCACHEPREFIX``; see the module docstring).
     """
     checkouts = [("this", REPO)] + ([("base", Path(against).resolve())] if against else [])
     rows = []
     for rep in range(repeat):
         for who, root in checkouts if rep % 2 == 0 else checkouts[::-1]:
-            rows += _cold_pair(out / f"{who}{rep}", overrides, who, root)
+            rows += _cold_pair(out / f"{who}{rep}", overrides, who, root, bytecode=bytecode)
     df = pd.DataFrame(rows)
     if repeat > 1 or against:
         num = [c for c in df.columns if c not in ("checkout", "run", "kernel compiles (s)")]
@@ -336,15 +348,19 @@ def cold_study(
     return df
 
 
-def _cold_pair(out: Path, overrides: list[str], who: str, root: Path) -> list[dict]:
+def _cold_pair(
+    out: Path, overrides: list[str], who: str, root: Path, *, bytecode: bool = False
+) -> list[dict]:
     fresh = Path(tempfile.mkdtemp(prefix="ddism_cold_"))
     env = dict(os.environ)
     env.update(
         NUMBA_CACHE_DIR=str(fresh / "numba"),
         DDISM_LAB_KERNEL_CACHE=str(fresh / "kernels"),
-        PYTHONPYCACHEPREFIX=str(fresh / "pyc"),
+        MPLCONFIGDIR=str(fresh / "matplotlib"),
         PYTHONPATH=str(root),
     )
+    if bytecode:
+        env["PYTHONPYCACHEPREFIX"] = str(fresh / "pyc")
     rows = []
     for label in ("cold", "warm"):
         run = out / label
@@ -439,6 +455,11 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="another checkout (e.g. a worktree of main) measured interleaved (--cold)",
     )
+    p.add_argument(
+        "--cold-bytecode",
+        action="store_true",
+        help="empty the bytecode cache too (PYTHONPYCACHEPREFIX; see the module docstring)",
+    )
     args = p.parse_args(argv)
     out = (args.out or output_root() / "scaling").resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -448,7 +469,13 @@ def main(argv: list[str] | None = None) -> int:
         df.to_csv(out / "scaling_sim.csv", index=False)
         print("\n" + df.to_markdown(index=False, floatfmt=".4g"))
     if args.cold:
-        df = cold_study(out / "cold", overrides, repeat=args.cold_repeat, against=args.cold_against)
+        df = cold_study(
+            out / "cold",
+            overrides,
+            repeat=args.cold_repeat,
+            against=args.cold_against,
+            bytecode=args.cold_bytecode,
+        )
         df.to_csv(out / "scaling_cold.csv", index=False)
         print("\n" + df.to_markdown(index=False, floatfmt=".4g"))
         ok = ok and bool((df["returncode"] == 0).all())
