@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -24,6 +25,17 @@ def compose(overrides: list[str] | None = None):
     from ddism_lab.config import compose as _compose
 
     return _compose(overrides, CONF)
+
+
+def pytest_xdist_auto_num_workers(config) -> int:
+    """``-n auto`` (pyproject's addopts): one worker per core available, at most 8.
+
+    On the 2-core CI machine with empty kernel caches the suite took 478 s in one process,
+    317-357 s on 2 workers and 312 s on 3; with the caches warm 213-231 s on 2 workers and 269 s
+    on 3 (2026-12-22).
+    """
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(int(cores or 1), 8))
 
 
 _DESIGNED: dict = {}
