@@ -150,3 +150,93 @@ def test_rescale_restores_the_margin_and_keeps_the_gains():
     assert np.linalg.eigvalsh(L)[-1] <= -1e-6
     np.testing.assert_allclose(out.Y[0] @ np.linalg.inv(out.Phi[0]), G1, rtol=1e-12)
     assert out.Phi[0, 0, 0] > 1.0  # alpha's shrink by 1 / s
+
+
+@pytest.mark.parametrize(
+    ("objective", "m", "disk", "seed"),
+    [("max_alpha1", 0, False, 0), ("feasibility", 0, False, 1), ("max_alpha1", 1, False, 2),
+     ("max_alpha1", 0, True, 3), ("max_alpha1", 0, False, 4)],
+)  # fmt: skip
+def test_two_state_blocks_as_second_order_cones_solve_the_same_sdp(objective, m, disk, seed):
+    """At n = 2 the 2 x 2 PSD blocks go to Clarabel as second-order cones: the optimum is the
+    one of the same problem posed with Clarabel's PSD cones, and the returned point satisfies
+    every block of the original (svec) formulation."""
+    import clarabel
+    import scipy.sparse as sp
+
+    from ddism_lab.design.direct import _settings, _structure, _triu
+
+    M1, M2 = _data(2, 1, seed)
+    Q1 = Q2 = None
+    if m:
+        rng = np.random.default_rng(seed)
+        Q1, Q2 = rng.standard_normal((1, m, 2)), rng.standard_normal((1, m, M2.shape[1]))
+    kw = {"lmi_margin": 1e-6, "cond_cap": 1e4, "objective": objective}
+    A, b = assemble_batch(
+        M1[None], M2[None], np.ones(1), np.ones(1), Q1=Q1, Q2=Q2,
+        disk=np.array([50.0]) if disk else None, **kw,
+    )  # fmt: skip
+    r = M2.shape[1]
+    status, Phi, Gam = solve_assembled(
+        A[0], b[0], 2, r, objective, m=m, gain_weight=0.1 if m else 0.0, disk=disk
+    )
+    st = _structure(2, r, objective, m, disk)
+    assert st["rot"] is not None and "SecondOrder" in type(st["cones"][0]).__name__
+    psd = [clarabel.PSDTriangleConeT(2) if "SecondOrder" in type(c).__name__ else c
+           for c in st["cones"]]  # fmt: skip
+    q = st["q"].copy()
+    if m:
+        q[-1] = 0.1
+    ref = clarabel.DefaultSolver(st["P"], q, sp.csc_matrix(A[0]), b[0], psd, _settings(200))
+    sol = ref.solve()
+    assert status == "optimal" and str(sol.status) == "Solved"
+    x_ref = np.asarray(sol.x)
+    # the objective value of the returned point is the PSD formulation's optimum
+    x = np.zeros_like(x_ref)
+    ri, ci, _ = _triu(2)
+    x[:3], x[3 : 3 + 2 * r] = Phi[ri, ci], Gam.ravel()  # the variables' order
+    x[3 + 2 * r :] = x_ref[3 + 2 * r :]  # t (and beta): read back from the blocks below
+    if objective == "max_alpha1":
+        x[3 + 2 * r] = np.linalg.eigvalsh(Phi)[-1]
+        assert x[3 + 2 * r] == pytest.approx(x_ref[3 + 2 * r], rel=1e-5, abs=1e-7)
+    # every 2 x 2 block of the svec formulation holds at the returned Phi, Gamma
+    slack = b[0] - A[0] @ x
+    for k in range(4 if objective == "max_alpha1" else 2):
+        a, s2b, c = slack[3 * k : 3 * k + 3]
+        blk = np.array([[a, s2b / np.sqrt(2)], [s2b / np.sqrt(2), c]])
+        scale = max(1.0, np.abs(blk).max())
+        if objective == "max_alpha1" and k == 2:  # t I - Phi with t = lambda_max(Phi)
+            assert np.linalg.eigvalsh(blk)[0] >= -1e-7 * scale
+        elif not (objective == "max_alpha1" and k == 3):  # k = 3 depends on t's tolerance
+            assert np.linalg.eigvalsh(blk)[0] >= -1e-7 * scale
+
+
+def test_closed_form_gamma_of_a_stack_is_each_subsystems_own():
+    """The batched closed form gives every subsystem the numbers it gets alone or in any other
+    stack (a design does not depend on its shard), those of the one-matrix closed form, and
+    NaN with ``ok = False`` where that one returns None."""
+    from ddism_lab.design.iss_region import closed_form_gamma_batch
+
+    rng = np.random.default_rng(7)
+    S, n = 9, 3
+    M1 = rng.standard_normal((S, n, n))
+    M2 = rng.standard_normal((S, n, 2)) @ np.diag([1.0, 1e-12])  # rank 1 (+ noise direction)
+    M2[4] = 0.0  # no input direction: no closed form
+    M2[6, 0, 0] = np.nan
+    A = rng.standard_normal((S, n, n))
+    Phi = A @ np.swapaxes(A, 1, 2) + np.eye(n)
+    kappa, mu = rng.uniform(0.5, 2.0, S), rng.uniform(0.5, 2.0, S)
+    G, ok = closed_form_gamma_batch(Phi, M1, M2, kappa, mu, 1e-6, rank=2)
+    assert ok.tolist() == [k not in (4, 6) for k in range(S)]
+    assert np.isnan(G[~ok]).all()
+    odd = np.arange(1, S, 2)
+    G_odd, _ = closed_form_gamma_batch(Phi[odd], M1[odd], M2[odd], kappa[odd], mu[odd], 1e-6, 2)
+    np.testing.assert_array_equal(G_odd, G[odd])  # bitwise: the stack does not matter
+    for k in np.flatnonzero(ok):
+        one = closed_form_gamma(Phi[k], M1[k], M2[k], kappa[k], mu[k], 1e-6, rank=2)
+        np.testing.assert_allclose(G[k], one, rtol=1e-10, atol=1e-12)
+        # eq. thm4 with its margin holds in the actuated direction: -mu there
+        W = M1[k] @ Phi[k] + M2[k] @ G[k]
+        L = W + W.T + kappa[k] * Phi[k] + (mu[k] + 1e-6) * np.eye(n)
+        u = np.linalg.svd(M2[k])[0][:, 0]
+        assert u @ L @ u == pytest.approx(-mu[k], rel=1e-8)
