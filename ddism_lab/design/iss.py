@@ -461,6 +461,9 @@ def solve_iss_batch(
         else:
             out.Y[r], out.G[r, :, n:] = sol["Y"], sol["G2"]
     if settings.formulation == "eliminated":
+        # the passes' own solves add their time row by row (_resolve); the rest of their work
+        # (closed-form Gamma, closed-loop modes) is shared by the stack like the set-up
+        t_pass, t_solves = time.perf_counter(), float(out.t_sdp.sum())
         _usable_passes(
             out,
             Gam,
@@ -481,6 +484,8 @@ def solve_iss_batch(
             resolved=resolved,
         )
         Dpn = np.where(resolved[:, None, None], Dpn_re, Dpn)  # each row's own parametrization
+        t_pass = time.perf_counter() - t_pass - (float(out.t_sdp.sum()) - t_solves)
+        out.t_sdp += max(t_pass, 0.0) / S
     t1 = time.perf_counter()
     ok = out.status == int(Status.CERTIFIED)
     if settings.formulation == "eliminated":

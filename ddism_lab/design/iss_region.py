@@ -17,7 +17,13 @@ import numpy as np
 from ddism_lab.design.direct import assemble_batch, solve_assembled
 from ddism_lab.design.status import HINTS, Status
 
-__all__ = ["in_region", "CAP_RELAX", "closed_form_gamma", "fully_actuated_optimum"]
+__all__ = [
+    "in_region",
+    "CAP_RELAX",
+    "closed_form_gamma",
+    "closed_form_gamma_batch",
+    "fully_actuated_optimum",
+]
 
 
 def in_region(lam: np.ndarray, omega: float, rtol: float = 1e-3) -> np.ndarray:
@@ -192,6 +198,78 @@ def closed_form_gamma(Phi, M1, M2, kappa, mu, eps, rank=None) -> np.ndarray | No
     return np.linalg.pinv(R.T @ M2) @ X
 
 
+def closed_form_gamma_batch(
+    Phi: np.ndarray,
+    M1: np.ndarray,
+    M2: np.ndarray,
+    kappa: np.ndarray,
+    mu: np.ndarray,
+    eps: float,
+    rank: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`closed_form_gamma` of a stack of subsystems at once.
+
+    Parameters
+    ----------
+    Phi : ndarray, shape (S, n, n)
+    M1 : ndarray, shape (S, n, n)
+    M2 : ndarray, shape (S, n, r)
+    kappa, mu : ndarray, shape (S,)
+    eps : float
+    rank : int, optional
+
+    Returns
+    -------
+    Gamma : ndarray, shape (S, r, n)
+        NaN where :func:`closed_form_gamma` returns None.
+    ok : ndarray of bool, shape (S,)
+
+    Each matrix goes through the same LAPACK and matmul calls whatever else is in the stack,
+    so a subsystem's numbers do not depend on its shard; they agree with
+    :func:`closed_form_gamma`'s to rounding.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> M1, M2 = rng.standard_normal((3, 2, 2)), rng.standard_normal((3, 2, 1))
+    >>> Phi = np.broadcast_to(np.eye(2), (3, 2, 2))
+    >>> G, ok = closed_form_gamma_batch(Phi, M1, M2, np.ones(3), np.ones(3), 1e-6, rank=1)
+    >>> G.shape, bool(ok.all())
+    ((3, 1, 2), True)
+    >>> one = closed_form_gamma(Phi[1], M1[1], M2[1], 1.0, 1.0, 1e-6, rank=1)
+    >>> bool(np.allclose(G[1], one, rtol=1e-12, atol=0))
+    True
+    """
+    S, n, r = M2.shape
+    G = np.full((S, r, n), np.nan)
+    ok = np.zeros(S, bool)
+    if S == 0 or r == 0:
+        return G, ok
+    with np.errstate(all="ignore"):
+        fin = np.isfinite(M2).all(axis=(1, 2))
+        Uu = np.zeros((S, n, n))
+        s = np.zeros((S, min(n, r)))
+        if fin.any():
+            Uu[fin], s[fin], _ = np.linalg.svd(M2[fin])
+        fin &= np.isfinite(s).all(axis=1) & (s[:, 0] > 0)
+        rk = (s > 1e-9 * s[:, :1]).sum(axis=1)
+        if rank is not None:  # at most m_i inputs: further directions of E N are noise
+            rk = np.minimum(rk, int(rank))
+        eye = np.eye(n)
+        for k in np.unique(rk[fin]):
+            rows = np.flatnonzero(fin & (rk == k))
+            R, Nn = Uu[rows][:, :, :k], Uu[rows][:, :, k:]
+            Rt, Nt = np.swapaxes(R, 1, 2), np.swapaxes(Nn, 1, 2)
+            Q = M1[rows] @ Phi[rows]
+            Q = Q + np.swapaxes(Q, 1, 2) + kappa[rows, None, None] * Phi[rows]
+            Q = Q + (mu[rows] + eps)[:, None, None] * eye
+            X = -(0.5 * (Rt @ Q @ R) + 0.5 * mu[rows, None, None] * np.eye(k)) @ Rt
+            X = X - (Rt @ Q @ Nn) @ Nt
+            G[rows] = np.linalg.pinv(Rt @ M2[rows]) @ X
+            ok[rows] = np.isfinite(G[rows]).all(axis=(1, 2))
+    return G, ok
+
+
 def fully_actuated_optimum(M1, M2, kappa, mu, eps, omega):
     """The optimum of ``max_alpha1`` with the LMI region when ``E N`` has rank n, or None.
 
@@ -320,23 +398,24 @@ def _usable_passes(
         lam_all = _closed_loop_modes_batch(out, Gam, M1, M1_re, M2, resolved, cert)
         fast[cert] = np.abs(lam_all).max(axis=1, initial=0.0)
         inside = in_region(lam_all, omega).all(axis=1)
-        for r in cert[~inside]:
-            # the paper's optimum fixes Phi, not Gamma: the closed-form Gamma of the same Phi
-            # (elimination lemma; input-free particular solution, so no skew part beyond the
-            # open loop's) is a paper optimum too and often gives a slower loop
-            g = closed_form_gamma(
-                out.Phi[r], M1_re[r], M2[r], kappa[r], mu[r], settings.lmi_margin, rank=m
-            )
-            if g is not None:
-                gam_r = Gam[r].copy()
-                Gam[r] = g
-                lam2 = _closed_loop_modes(out, Gam, M1_re, M2, r)
-                if np.all(np.isfinite(lam2)) and in_region(lam2, omega).all():
-                    out.solver_status[r] += "+gamma:closed_form"
-                    resolved[r] = True  # Y in the input-free parametrisation
-                    continue
-                Gam[r] = gam_r
-            need.append(r)
+        # the paper's optimum fixes Phi, not Gamma: the closed-form Gamma of the same Phi
+        # (elimination lemma; input-free particular solution, so no skew part beyond the open
+        # loop's) is a paper optimum too and often gives a slower loop (all rows at once)
+        out_rows = cert[~inside]
+        g, g_ok = closed_form_gamma_batch(
+            out.Phi[out_rows], M1_re[out_rows], M2[out_rows], kappa[out_rows], mu[out_rows],
+            settings.lmi_margin, rank=m,
+        )  # fmt: skip
+        trial = Gam.copy()
+        trial[out_rows[g_ok]] = g[g_ok]
+        lam2 = _closed_loop_modes_batch(out, trial, M1, M1_re, M2, np.ones(S, bool), out_rows[g_ok])
+        good = np.zeros(out_rows.size, bool)
+        good[g_ok] = np.isfinite(lam2).all(axis=1) & in_region(lam2, omega).all(axis=1)
+        for r in out_rows[good]:
+            Gam[r] = trial[r]
+            out.solver_status[r] += "+gamma:closed_form"
+            resolved[r] = True  # Y in the input-free parametrisation
+        need += [int(r) for r in out_rows[~good]]
     pending = np.asarray(need, dtype=np.int64)
     rows = pending[:0]
     labels: list[str] = []
