@@ -213,8 +213,8 @@ def test_two_state_blocks_as_second_order_cones_solve_the_same_sdp(objective, m,
 
 def test_closed_form_gamma_of_a_stack_is_each_subsystems_own():
     """The batched closed form gives every subsystem the numbers it gets alone or in any other
-    stack (a design does not depend on its shard), those of the one-matrix closed form, and
-    NaN with ``ok = False`` where that one returns None."""
+    stack (a design does not depend on its shard), those of the formula written out for one
+    matrix, and NaN with ``ok = False`` where the one-matrix form returns None."""
     from ddism_lab.design.iss_region import closed_form_gamma_batch
 
     rng = np.random.default_rng(7)
@@ -232,9 +232,17 @@ def test_closed_form_gamma_of_a_stack_is_each_subsystems_own():
     odd = np.arange(1, S, 2)
     G_odd, _ = closed_form_gamma_batch(Phi[odd], M1[odd], M2[odd], kappa[odd], mu[odd], 1e-6, 2)
     np.testing.assert_array_equal(G_odd, G[odd])  # bitwise: the stack does not matter
+    assert closed_form_gamma(Phi[4], M1[4], M2[4], kappa[4], mu[4], 1e-6, rank=2) is None
     for k in np.flatnonzero(ok):
         one = closed_form_gamma(Phi[k], M1[k], M2[k], kappa[k], mu[k], 1e-6, rank=2)
-        np.testing.assert_allclose(G[k], one, rtol=1e-10, atol=1e-12)
+        np.testing.assert_array_equal(G[k], one)  # a stack of one: the same numbers
+        # the formula written out for one matrix (R, N_ from the SVD of M2, rank 1 here)
+        Uu = np.linalg.svd(M2[k])[0]
+        R, Nn = Uu[:, :1], Uu[:, 1:]
+        Q = M1[k] @ Phi[k]
+        Q = Q + Q.T + kappa[k] * Phi[k] + (mu[k] + 1e-6) * np.eye(n)
+        X = -(0.5 * (R.T @ Q @ R) + 0.5 * mu[k] * np.eye(1)) @ R.T - (R.T @ Q @ Nn) @ Nn.T
+        np.testing.assert_allclose(G[k], np.linalg.pinv(R.T @ M2[k]) @ X, rtol=1e-10, atol=1e-12)
         # eq. thm4 with its margin holds in the actuated direction: -mu there
         W = M1[k] @ Phi[k] + M2[k] @ G[k]
         L = W + W.T + kappa[k] * Phi[k] + (mu[k] + 1e-6) * np.eye(n)

@@ -181,21 +181,12 @@ def closed_form_gamma(Phi, M1, M2, kappa, mu, eps, rank=None) -> np.ndarray | No
     ``blkdiag(-mu I, N_' Q N_)`` in the basis ``[R, N_]``: negative definite wherever the SDP's
     own ``Gamma`` made it so (the unactuated block ``N_' Q N_`` does not depend on ``Gamma``),
     with the smallest input the block structure allows (no extra damping beyond ``mu``).
+    One subsystem of :func:`closed_form_gamma_batch` (the same numbers).
     """
-    n = Phi.shape[0]
-    if M2.shape[1] == 0:
-        return None
-    Uu, s, _ = np.linalg.svd(M2)
-    if not (np.isfinite(s).all() and s[0] > 0):
-        return None
-    rk = int((s > 1e-9 * s[0]).sum())
-    if rank is not None:  # at most m_i inputs: further directions of E N are noise
-        rk = min(rk, int(rank))
-    R, Nn = Uu[:, :rk], Uu[:, rk:]
-    Q = M1 @ Phi
-    Q = Q + Q.T + kappa * Phi + (mu + eps) * np.eye(n)
-    X = -(0.5 * (R.T @ Q @ R) + 0.5 * mu * np.eye(rk)) @ R.T - (R.T @ Q @ Nn) @ Nn.T
-    return np.linalg.pinv(R.T @ M2) @ X
+    G, ok = closed_form_gamma_batch(
+        Phi[None], M1[None], M2[None], np.array([kappa], float), np.array([mu], float), eps, rank
+    )
+    return G[0] if ok[0] else None
 
 
 def closed_form_gamma_batch(
@@ -225,8 +216,8 @@ def closed_form_gamma_batch(
     ok : ndarray of bool, shape (S,)
 
     Each matrix goes through the same LAPACK and matmul calls whatever else is in the stack,
-    so a subsystem's numbers do not depend on its shard; they agree with
-    :func:`closed_form_gamma`'s to rounding.
+    so a subsystem's numbers do not depend on its shard (nor on being alone:
+    :func:`closed_form_gamma` is this function on a stack of one).
 
     Examples
     --------
@@ -237,7 +228,7 @@ def closed_form_gamma_batch(
     >>> G.shape, bool(ok.all())
     ((3, 1, 2), True)
     >>> one = closed_form_gamma(Phi[1], M1[1], M2[1], 1.0, 1.0, 1e-6, rank=1)
-    >>> bool(np.allclose(G[1], one, rtol=1e-12, atol=0))
+    >>> bool(np.array_equal(G[1], one))
     True
     """
     S, n, r = M2.shape
