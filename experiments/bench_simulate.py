@@ -13,6 +13,7 @@ paper ring, both in the same fused kernel and the same run. Run from the reposit
     python experiments/bench_simulate.py --quick    # 1 s horizons, N=20,000 large ring
     python experiments/bench_simulate.py --hetero   # only heterogeneous vs homogeneous (~1 min)
     python experiments/bench_simulate.py --limit    # only the kernel vs a plain fused loop
+    python experiments/bench_simulate.py --limit --limit-size 100000   # the same at N=10^5
 """
 
 from __future__ import annotations
@@ -224,23 +225,28 @@ def plain_loop_rate(net, block, *, horizon: float, dt: float = 1e-4) -> float:
     return N * steps / (time.perf_counter() - t0)
 
 
-def kernel_vs_limit(ring_res, rows: list, horizon: float) -> None:
+def kernel_vs_limit(ring_res, rows: list, horizon: float, size: int | None = None) -> None:
     """The fused kernel (recording at the default decimation) beside the plain-loop limit
-    and the numpy step, the paper ring, one core, same run."""
-    net, block = ring_res.network, ring_res.block
-    print(f"\nkernel vs the plain fused-loop limit (paper ring N=2000, ISM, {horizon} s, 1 core):")
+    and the numpy step, the paper ring, one core, same run. ``size``: the ring's controllers
+    tiled over a ring of that many subsystems (:func:`tiled`) instead of the N=2000 ring."""
+    net, block = (ring_res.network, ring_res.block) if size is None else tiled(ring_res, size)
+    N = net.n_subsystems
+    print(f"\nkernel vs the plain fused-loop limit (paper ring N={N}, ISM, {horizon} s, 1 core):")
     lim, ker = [], []
     for _ in range(3):  # alternate, so both see the same machine load
         lim.append(plain_loop_rate(net, block, horizon=horizon))
         ker.append(run_case("paper ring, fused kernel", net, block, horizon=horizon,
                             rows=rows).metrics["subsystem_steps_per_s"])  # fmt: skip
         print(f"  plain fused loop (no recording)    {lim[-1]:.3g} subsystem-steps/s")
-    npy = run_case("paper ring, numpy step", net, block, horizon=0.02, engine="numpy", rows=rows)
+    npy = run_case("paper ring, numpy step", net, block, horizon=0.02 * 2000 / N, engine="numpy",
+                   rows=rows)  # fmt: skip
     k, p = max(ker), max(lim)
     print(
         f"  best of 3: kernel {k:.3g}, plain loop {p:.3g} ({k / p:.2f} of the limit; goal "
         f">= 0.75 and >= 3e7 per core), numpy {npy.metrics['subsystem_steps_per_s']:.3g}"
     )
+    print(f"  1 s of this ring at these rates: kernel {N * 1e4 / k:.1f} s, plain loop "
+          f"{N * 1e4 / p:.1f} s")  # fmt: skip
 
 
 def run_case(label, net, block, *, horizon, rows, **kw):
@@ -274,6 +280,10 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="1 s horizons, N=20,000 large ring")
     ap.add_argument("--hetero", action="store_true", help="only heterogeneous vs homogeneous")
     ap.add_argument("--limit", action="store_true", help="only the kernel vs the plain loop")
+    ap.add_argument(
+        "--limit-size", type=int, default=None, metavar="N",
+        help="with --limit: the ring's controllers tiled over N subsystems (0.2 s horizon)",
+    )  # fmt: skip
     args = ap.parse_args()
     T = 1.0 if args.quick else 5.0
     big = 20_000 if args.quick else 100_000
@@ -284,7 +294,8 @@ def main() -> None:
         if args.hetero:
             hetero_vs_homogeneous(ring, rows, horizon=1.0)
         if args.limit:
-            kernel_vs_limit(ring, rows, horizon=1.0)
+            h = 1.0 if args.limit_size is None else 0.2
+            kernel_vs_limit(ring, rows, horizon=h, size=args.limit_size)
         return
     nets = {k: design(f"paper_{k}") for k in ("ring", "fully_connected", "binary_tree")}
     hetero_vs_homogeneous(nets["ring"], rows, horizon=T)
