@@ -154,9 +154,9 @@ def _structure(n: int, r: int, objective: str, m: int = 0, disk: bool = False):
         cones.append(clarabel.PSDTriangleConeT(2 * n))
     rot = None
     if n == 2:
-        # a 2 x 2 block svec (a, sqrt2 b, c) is PSD iff ((a + c), (a - c), sqrt2 b) / sqrt2 is
-        # in the second-order cone: the same set and (up to a constant) the same barrier,
-        # log(a c - b^2), so the same central path; Clarabel's SOC steps are cheaper
+        # a 2 x 2 block svec (a, sqrt2 b, c) is PSD iff ((a + c) / sqrt2, (a - c) / sqrt2,
+        # sqrt2 b) is in the second-order cone: the same set and (up to a constant) the same
+        # barrier, log(a c - b^2), so the same central path; Clarabel's SOC steps are cheaper
         rot = np.eye(rows)
         h = np.sqrt(0.5)
         R = np.array([[h, 0.0, h], [h, 0.0, -h], [0.0, 1.0, 0.0]])
